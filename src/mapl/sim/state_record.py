@@ -16,21 +16,49 @@ FOOT_ORDER = ("FL", "FR", "RL", "RR")
 
 #: name -> (per-env shape, numpy dtype, description)
 FIELDS: dict[str, tuple[tuple[int, ...], type, str]] = {
-    "base_lin_vel": ((3,), np.float32, "base linear velocity (x, y, z) in the base (yaw-pitch-roll) frame, m/s"),
-    "base_ang_vel": ((3,), np.float32, "base angular velocity (roll, pitch, yaw rates) in the base frame, rad/s"),
+    "base_lin_vel": (
+        (3,),
+        np.float32,
+        "base linear velocity (x, y, z) in the base (yaw-pitch-roll) frame, m/s",
+    ),
+    "base_ang_vel": (
+        (3,),
+        np.float32,
+        "base angular velocity (roll, pitch, yaw rates) in the base frame, rad/s",
+    ),
     "commands": ((3,), np.float32, "commanded (vx m/s, vy m/s, yaw rate rad/s) active during this step"),
-    "foot_contacts": ((4,), np.uint8, "foot contact flags FL, FR, RL, RR: 1 when the foot's normal force > 1 N"),
+    "foot_contacts": (
+        (4,),
+        np.uint8,
+        "foot contact flags FL, FR, RL, RR: 1 when the foot's normal force > 1 N",
+    ),
     "base_height": ((), np.float32, "base z minus the terrain height under the base, m"),
     "roll": ((), np.float32, "base roll angle, rad"),
     "pitch": ((), np.float32, "base pitch angle, rad"),
-    "action_change": ((), np.float32, "sum over the 12 joints of |a_t - a_{t-1}| (clipped actions), unitless"),
-    "stumble": ((), np.uint8, "feet stumbling this step: horizontal contact force > 5 x vertical (Legged Gym)"),
+    "action_change": (
+        (),
+        np.float32,
+        "sum over the 12 joints of |a_t - a_{t-1}| (clipped actions), unitless",
+    ),
+    "stumble": (
+        (),
+        np.uint8,
+        "feet stumbling this step: horizontal contact force > 5 x vertical (Legged Gym)",
+    ),
     "collision": ((), np.uint8, "thigh and calf bodies in contact (force > 0.1 N) this step"),
-    "terrain_type": ((), np.int16, "terrain column index (0 plane, 1 waves, 2 stairs up, 3 stairs down, 4 obstacles)"),
+    "terrain_type": (
+        (),
+        np.int16,
+        "terrain column index (0 plane, 1 waves, 2 stairs up, 3 stairs down, 4 obstacles)",
+    ),
     "terrain_level": ((), np.int16, "terrain difficulty row, 0..9"),
     "done": ((), np.uint8, "1 when the episode ended on this step (termination or timeout)"),
     "time_out": ((), np.uint8, "1 when the episode ended by reaching the time limit (truncation)"),
-    "episode_step": ((), np.int32, "policy step index within the episode, 1 for the first step after a reset"),
+    "episode_step": (
+        (),
+        np.int32,
+        "policy step index within the episode, 1 for the first step after a reset",
+    ),
 }
 
 

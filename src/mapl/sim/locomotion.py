@@ -1,0 +1,463 @@
+"""The batched Go2 locomotion env: N independent robots stepped with ``mujoco.rollout``, as an RSL-RL VecEnv.
+
+One ``Rollout`` call per policy step advances every env by ``decimation`` physics substeps on a persistent
+thread pool; everything else (observations, rewards, terminations, resets, commands) is numpy over the
+whole batch. Legged Gym's task conventions throughout (see docs/environment.md). The order inside
+``step``:
+
+1. clip actions, PD targets ``q0 + 0.25 a``, physics substeps;
+2. read the new state and sensors; detect simulation faults;
+3. terminations (base contact, roll/pitch, faults) and time-outs;
+4. expert reward terms with the commands that were active during the step;
+5. the state record (terminal states included), terminal observations;
+6. curriculum and reset of finished envs; command resampling and heading; pushes;
+7. observations.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import mujoco
+import numpy as np
+import torch
+from mujoco import rollout as mj_rollout
+from rsl_rl.env import VecEnv
+from tensordict import TensorDict
+
+from mapl.errors import ConfigError
+from mapl.rewards.expert import ExpertReward
+from mapl.sim import state_record as sr
+from mapl.sim.config import DEFAULT_JOINT_ANGLES, EnvConfig, make_env_config
+from mapl.sim.rotations import euler_rpy, rotate, rotate_inverse, wrap_to_pi
+from mapl.sim.scene import SENSORS, build_model, set_ground_friction
+from mapl.sim.terrain import Terrain, assign_tiles, column_types, scan_points, update_levels
+
+NUM_JOINTS = 12
+QPOS_BASE, QPOS_JOINTS = slice(0, 7), slice(7, 19)
+QVEL_BASE, QVEL_JOINTS = slice(0, 6), slice(6, 18)
+# mjSTATE_FULLPHYSICS layout for this model: [time, qpos (19), qvel (18)]
+ST_TIME, ST_QPOS, ST_QVEL = 0, slice(1, 20), slice(20, 38)
+ROLLOUT_CLOCK = 100.0  # every rollout starts at this sim time; MuJoCo's own reset after a fault sets it to 0
+MAX_FINITE_QVEL = 1e3
+
+
+def resolve_device(device: str) -> torch.device:
+    """Validate a torch device string with a clear error."""
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, TypeError) as exc:
+        raise ConfigError(f"invalid device {device!r}: {exc}") from None
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise ConfigError(f"device {device!r} requested but CUDA is not available on this machine")
+    if dev.type not in ("cpu", "cuda"):
+        raise ConfigError(f"unsupported device {device!r}: use 'cpu' or 'cuda[:N]'")
+    return dev
+
+
+class LocomotionEnv(VecEnv):
+    """Legged Gym's Go2 velocity-tracking task on MuJoCo, batched, with auto-reset."""
+
+    def __init__(self, cfg: EnvConfig, seed: int = 0, device: str = "cpu"):
+        self.cfg = cfg
+        self.device = resolve_device(device)
+        self.num_envs = n = cfg.num_envs
+        self.num_actions = NUM_JOINTS
+        self.max_episode_length = cfg.max_episode_length
+        self.dt = cfg.policy_dt
+        self.seed = seed
+        self.rng = np.random.default_rng(seed)
+
+        self._build_world()
+        self._allocate(n)
+        self.reward_fn = ExpertReward(cfg.rewards.scales, self.dt, cfg.rewards.only_positive_rewards)
+        self.reward_override = None  # callable(env) -> (N,) replacing the expert reward (learned rewards)
+        self.reset()
+
+    # ------------------------------------------------------------------------------------------ setup
+    def _build_world(self) -> None:
+        cfg = self.cfg
+        self.terrain = None if cfg.terrain == "plane" else Terrain(cfg.terrain_grid, seed=self.rng)
+        base_model = build_model(cfg.physics, self.terrain)
+        dr = cfg.domain_rand
+        num_models = max(1, dr.num_friction_models) if dr.randomize_friction else 1
+        frictions = self.rng.uniform(*dr.friction_range, size=num_models) if dr.randomize_friction else [1.0]
+        self.model_pool = []
+        for mu in frictions:
+            model = base_model if not self.model_pool else _copy_model(base_model)
+            set_ground_friction(model, float(mu))
+            self.model_pool.append(model)
+        self.pool_friction = np.asarray(frictions, dtype=np.float64)
+        self.env_model = self.rng.permutation(np.arange(self.num_envs) % num_models)
+        self.models = [self.model_pool[i] for i in self.env_model]
+        self.model = base_model
+        nthread = max(1, cfg.physics.num_threads)
+        self.datas = [mujoco.MjData(base_model) for _ in range(nthread)]
+        self.rollout = mj_rollout.Rollout(nthread=nthread if nthread > 1 else 0)
+        self.nstate = mujoco.mj_stateSize(base_model, mujoco.mjtState.mjSTATE_FULLPHYSICS)
+        if self.nstate != 38:
+            raise RuntimeError(f"unexpected state size {self.nstate}")
+        self.default_dof_pos = np.asarray(DEFAULT_JOINT_ANGLES, dtype=np.float64)
+        jnt_range = base_model.jnt_range[1 : 1 + NUM_JOINTS]
+        mid, half = jnt_range.mean(axis=1), 0.5 * (jnt_range[:, 1] - jnt_range[:, 0])
+        soft = half * cfg.rewards.soft_dof_pos_limit
+        self.dof_limits = jnt_range.copy()
+        self.soft_dof_limits = np.stack([mid - soft, mid + soft], axis=1)
+        self.scan_points = scan_points() if cfg.height_scan else np.zeros((0, 2))
+        if self.terrain is not None:
+            grid = cfg.terrain_grid
+            self.column_codes = column_types(cfg.terrain, grid.num_cols)
+        self.num_obs = 48 + len(self.scan_points)
+
+    def _allocate(self, n: int) -> None:
+        d = self.cfg.physics.decimation
+        self.state = np.zeros((n, self.nstate))
+        self.ctrl = np.zeros((n, d, NUM_JOINTS))
+        self.out_state = np.zeros((n, d, self.nstate))
+        self.out_sensor = np.zeros((n, d, self.model.nsensordata))
+        self.sensor = np.zeros((n, self.model.nsensordata))
+        self.actions = np.zeros((n, NUM_JOINTS))
+        self.last_actions = np.zeros((n, NUM_JOINTS))
+        self.dof_vel = np.zeros((n, NUM_JOINTS))
+        self.last_dof_vel = np.zeros((n, NUM_JOINTS))
+        self.commands = np.zeros((n, 4))  # vx, vy, yaw rate, heading
+        self.feet_air_time = np.zeros((n, 4))
+        self.last_contacts = np.zeros((n, 4), dtype=bool)
+        self.air_time_at_touchdown = np.zeros((n, 4))
+        self.first_contact = np.zeros((n, 4), dtype=bool)
+        self.episode_length = np.zeros(n, dtype=np.int64)
+        self.episode_length_buf = torch.zeros(n, dtype=torch.long)
+        self.episode_sums = {name: np.zeros(n) for name in self.reward_term_names()}
+        self.terrain_levels = np.zeros(n, dtype=np.int64)
+        self.terrain_cols = np.zeros(n, dtype=np.int64)
+        self.env_origins = np.zeros((n, 3))
+        self.terrain_types = np.zeros(n, dtype=np.int16)
+        self.common_step_counter = 0
+        self.fault_count = 0
+        self.state_record = sr.empty_record(n)
+        self.terminal_obs: TensorDict | None = None
+        self.terminal_env_ids = np.zeros(0, dtype=np.int64)
+        push_steps = self.cfg.domain_rand.push_interval_s / self.dt
+        self.push_interval = max(1, int(math.ceil(push_steps)))
+        self.resample_interval = max(1, int(self.cfg.commands.resampling_time_s / self.dt))
+        self._init_noise_vec()
+
+    def reward_term_names(self) -> list[str]:
+        return [k for k, v in self.cfg.rewards.scales.items() if v != 0.0]
+
+    def _init_noise_vec(self) -> None:
+        nz = self.cfg.noise
+        vec = np.zeros(self.num_obs)
+        vec[0:3] = nz.lin_vel * 2.0
+        vec[3:6] = nz.ang_vel * 0.25
+        vec[6:9] = nz.gravity
+        vec[12:24] = nz.dof_pos
+        vec[24:36] = nz.dof_vel * 0.05
+        vec[48:] = nz.height * 5.0
+        self.noise_vec = vec * nz.level
+        self.obs_scale = np.concatenate(
+            [np.full(3, 2.0), np.full(3, 0.25), np.ones(3), [2.0, 2.0, 0.25], np.ones(12), np.full(12, 0.05)]
+        )
+
+    # ------------------------------------------------------------------------------------------ VecEnv
+    def get_observations(self) -> TensorDict:
+        return self.obs_buf
+
+    def reset(self) -> TensorDict:
+        """Reset every env (new episode, new commands) and return the observations."""
+        all_ids = np.arange(self.num_envs)
+        if self.terrain is not None:
+            grid = self.cfg.terrain_grid
+            levels, cols = assign_tiles(
+                self.num_envs, grid.num_cols, self.rng, self.cfg.max_init_level, grid.num_rows
+            )
+            self.terrain_levels[:], self.terrain_cols[:] = levels, cols
+            self.env_origins[:] = self.terrain.env_origins(levels, cols)
+            self.terrain_types[:] = self.column_codes[cols]
+        self._reset_envs(all_ids, curriculum=False)
+        self._refresh_state()
+        self._apply_heading()
+        self.obs_buf = self._compute_observations()
+        return self.obs_buf
+
+    def step(self, actions: torch.Tensor) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
+        clip = self.cfg.physics.clip_actions
+        a = actions.detach().to("cpu", torch.float64).numpy()
+        self.last_actions[:] = self.actions
+        np.clip(np.nan_to_num(a, nan=0.0, posinf=clip, neginf=-clip), -clip, clip, out=self.actions)
+        self.ctrl[:] = (self.default_dof_pos + self.cfg.physics.action_scale * self.actions)[:, None, :]
+        self._simulate()
+
+        faults = self._detect_faults()
+        self._refresh_state()
+        self.episode_length += 1
+        self.common_step_counter += 1
+
+        terminated = (
+            self.base_contact
+            | (np.abs(self.roll) > self.cfg.max_roll)
+            | (np.abs(self.pitch) > self.cfg.max_pitch)
+        )
+        time_outs = (self.episode_length >= self.max_episode_length) | faults
+        terminated &= ~faults
+        dones = terminated | time_outs
+
+        rewards = self._compute_rewards()
+        rewards[faults] = 0.0
+        self._write_state_record(dones, time_outs)
+
+        extras: dict[str, Any] = {"log": {}}
+        done_ids = np.flatnonzero(dones)
+        if done_ids.size:
+            self.terminal_obs = self._compute_observations(done_ids, noise=False)
+            extras["log"] = self._episode_log(done_ids)
+            self._reset_envs(done_ids, curriculum=self.terrain is not None and self.cfg.curriculum)
+        else:
+            self.terminal_obs = None
+        self.terminal_env_ids = done_ids
+        self._update_commands()
+        self._push_robots()
+        if done_ids.size or self.pushed:
+            self._refresh_state()
+        self.last_dof_vel[:] = self.dof_vel
+        self.obs_buf = self._compute_observations()
+
+        extras["time_outs"] = torch.from_numpy(time_outs.copy()).to(self.device)
+        extras["log"]["Sim/faults"] = float(faults.sum())
+        self.fault_count += int(faults.sum())
+        self.episode_length_buf = torch.from_numpy(self.episode_length.copy())
+        rew = torch.from_numpy(rewards.astype(np.float32)).to(self.device)
+        return self.obs_buf, rew, torch.from_numpy(dones.copy()).to(self.device), extras
+
+    # ------------------------------------------------------------------------------------------ physics
+    def _simulate(self) -> None:
+        self.state[:, ST_TIME] = ROLLOUT_CLOCK
+        self.rollout.rollout(
+            self.models,
+            self.datas,
+            self.state,
+            self.ctrl,
+            nstep=self.cfg.physics.decimation,
+            state=self.out_state,
+            sensordata=self.out_sensor,
+            skip_checks=True,
+        )
+        self.state[:] = self.out_state[:, -1]
+        self.sensor = self.out_sensor[:, -1]
+
+    def _detect_faults(self) -> np.ndarray:
+        """Envs whose state went non-finite or huge, or that MuJoCo itself reset after a bad QACC warning."""
+        expected_time = ROLLOUT_CLOCK + self.cfg.physics.decimation * self.cfg.physics.sim_dt
+        finite = np.isfinite(self.state).all(axis=1) & np.isfinite(self.sensor).all(axis=1)
+        bounded = np.abs(np.nan_to_num(self.state[:, ST_QVEL], nan=np.inf)).max(axis=1) < MAX_FINITE_QVEL
+        clock_ok = np.abs(self.state[:, ST_TIME] - expected_time) < 1e-6
+        faults = ~(finite & bounded & clock_ok)
+        if faults.any():
+            # Give faulted envs a harmless placeholder state; they are reset in this step.
+            self.state[faults, ST_QPOS] = self.model.qpos0
+            self.state[faults, 1 + 2] = self.cfg.physics.init_base_height
+            self.state[faults, ST_QVEL] = 0.0
+            self.sensor[faults] = 0.0
+        return faults
+
+    def _refresh_state(self) -> None:
+        """Derive the base frame quantities and contacts from the state and sensors."""
+        qpos, qvel = self.state[:, ST_QPOS], self.state[:, ST_QVEL]
+        self.base_pos = qpos[:, 0:3]
+        self.base_quat = qpos[:, 3:7]
+        self.dof_pos = qpos[:, QPOS_JOINTS]
+        self.dof_vel = qvel[:, QVEL_JOINTS].copy()
+        self.base_lin_vel = rotate_inverse(self.base_quat, qvel[:, 0:3])
+        self.base_ang_vel = qvel[:, 3:6].copy()  # MuJoCo's free-joint angular velocity is in the body frame
+        gravity = np.broadcast_to(np.array([0.0, 0.0, -1.0]), (self.num_envs, 3))
+        self.projected_gravity = rotate_inverse(self.base_quat, gravity)
+        self.roll, self.pitch, self.yaw = euler_rpy(self.base_quat)
+        sensor = self.sensor
+        self.foot_forces = -sensor[:, SENSORS.foot_force].reshape(-1, 4, 3)  # force on the foot
+        body_forces = sensor[:, SENSORS.body_force].reshape(-1, 8, 3)
+        self.collision_count = (np.linalg.norm(body_forces, axis=2) > 0.1).sum(axis=1)
+        self.base_contact = np.linalg.norm(sensor[:, SENSORS.base_force], axis=1) > 1.0
+        self.torques = sensor[:, SENSORS.actuator_force]
+        self.foot_contact = self.foot_forces[:, :, 2] > 1.0
+        fxy = np.linalg.norm(self.foot_forces[:, :, :2], axis=2)
+        self.stumbles = (fxy > 5.0 * np.abs(self.foot_forces[:, :, 2])).sum(axis=1)
+        ground = self.terrain.height_at(self.base_pos[:, :2]) if self.terrain is not None else 0.0
+        self.base_height = self.base_pos[:, 2] - ground
+
+    # ------------------------------------------------------------------------------------------ rewards
+    def _update_air_time(self) -> None:
+        contact_filt = self.foot_contact | self.last_contacts
+        self.last_contacts = self.foot_contact.copy()
+        self.first_contact = (self.feet_air_time > 0.0) & contact_filt
+        self.feet_air_time += self.dt
+        self.air_time_at_touchdown = self.feet_air_time.copy()
+        self.feet_air_time *= ~contact_filt
+
+    def _compute_rewards(self) -> np.ndarray:
+        self._update_air_time()
+        total = self.reward_fn(self)
+        for name, value in self.reward_fn.last_terms.items():
+            self.episode_sums[name] += value
+        if self.reward_override is not None:
+            total = np.asarray(self.reward_override(self), dtype=np.float64)
+        return np.nan_to_num(total, nan=0.0, posinf=0.0, neginf=0.0)
+
+    def _episode_log(self, ids: np.ndarray) -> dict[str, float]:
+        log = {}
+        for name, sums in self.episode_sums.items():
+            log[f"Episode_Reward/{name}"] = float(sums[ids].mean() / self.cfg.episode_length_s)
+            sums[ids] = 0.0
+        if self.terrain is not None:
+            log["Curriculum/terrain_level"] = float(self.terrain_levels.mean())
+        log["Episode/length_s"] = float(self.episode_length[ids].mean() * self.dt)
+        return log
+
+    def _write_state_record(self, dones: np.ndarray, time_outs: np.ndarray) -> None:
+        rec = self.state_record
+        rec["base_lin_vel"][:] = self.base_lin_vel
+        rec["base_ang_vel"][:] = self.base_ang_vel
+        rec["commands"][:] = self.commands[:, :3]
+        rec["foot_contacts"][:] = self.foot_contact
+        rec["base_height"][:] = self.base_height
+        rec["roll"][:] = self.roll
+        rec["pitch"][:] = self.pitch
+        rec["action_change"][:] = np.abs(self.actions - self.last_actions).sum(axis=1)
+        rec["stumble"][:] = self.stumbles
+        rec["collision"][:] = self.collision_count
+        rec["terrain_type"][:] = self.terrain_types
+        rec["terrain_level"][:] = self.terrain_levels
+        rec["done"][:] = dones
+        rec["time_out"][:] = time_outs
+        rec["episode_step"][:] = self.episode_length
+
+    # ------------------------------------------------------------------------------------------ resets
+    def _reset_envs(self, ids: np.ndarray, curriculum: bool) -> None:
+        n = ids.size
+        if curriculum:
+            distance = np.linalg.norm(self.base_pos[ids, :2] - self.env_origins[ids, :2], axis=1)
+            cmd_norm = np.linalg.norm(self.commands[ids, :2], axis=1)
+            grid = self.cfg.terrain_grid
+            levels = update_levels(
+                self.terrain_levels[ids],
+                distance,
+                cmd_norm,
+                self.cfg.episode_length_s,
+                grid.num_rows,
+                self.rng,
+                grid.tile_size,
+            )
+            self.terrain_levels[ids] = levels
+            self.env_origins[ids] = self.terrain.env_origins(levels, self.terrain_cols[ids])
+        qpos = np.zeros((n, 19))
+        qpos[:, 0:3] = self.env_origins[ids]
+        if self.terrain is not None:
+            qpos[:, 0:2] += self.rng.uniform(-self.cfg.reset_xy_range, self.cfg.reset_xy_range, size=(n, 2))
+        qpos[:, 2] += self.cfg.physics.init_base_height
+        qpos[:, 3] = 1.0
+        qpos[:, QPOS_JOINTS] = self.default_dof_pos * self.rng.uniform(0.5, 1.5, size=(n, NUM_JOINTS))
+        qpos[:, QPOS_JOINTS] = np.clip(qpos[:, QPOS_JOINTS], self.dof_limits[:, 0], self.dof_limits[:, 1])
+        qvel = np.zeros((n, 18))
+        vr = self.cfg.reset_base_vel_range
+        qvel[:, QVEL_BASE] = self.rng.uniform(-vr, vr, size=(n, 6))
+        self.state[ids, ST_TIME] = ROLLOUT_CLOCK
+        self.state[ids, ST_QPOS] = qpos
+        self.state[ids, ST_QVEL] = qvel
+        self.sensor[ids] = 0.0
+        self.actions[ids] = 0.0
+        self.last_actions[ids] = 0.0
+        self.last_dof_vel[ids] = 0.0
+        self.feet_air_time[ids] = 0.0
+        self.last_contacts[ids] = False
+        self.episode_length[ids] = 0
+        for sums in self.episode_sums.values():
+            sums[ids] = 0.0
+        self._resample_commands(ids)
+
+    def _resample_commands(self, ids: np.ndarray) -> None:
+        c, n = self.cfg.commands, ids.size
+        self.commands[ids, 0] = self.rng.uniform(*c.lin_vel_x, size=n)
+        self.commands[ids, 1] = self.rng.uniform(*c.lin_vel_y, size=n)
+        if c.heading_command:
+            self.commands[ids, 3] = self.rng.uniform(*c.heading, size=n)
+        else:
+            self.commands[ids, 2] = self.rng.uniform(*c.ang_vel_yaw, size=n)
+        small = np.linalg.norm(self.commands[ids, :2], axis=1) <= c.zero_below
+        self.commands[ids[small], :2] = 0.0
+
+    def _update_commands(self) -> None:
+        due = np.flatnonzero((self.episode_length % self.resample_interval == 0) & (self.episode_length > 0))
+        if due.size:
+            self._resample_commands(due)
+        self._apply_heading()
+
+    def _apply_heading(self) -> None:
+        """Heading mode: yaw-rate command = clip(0.5 * wrap(heading_cmd - heading))."""
+        if self.cfg.commands.heading_command:
+            forward = rotate(self.base_quat, np.broadcast_to(np.array([1.0, 0.0, 0.0]), (self.num_envs, 3)))
+            heading = np.arctan2(forward[:, 1], forward[:, 0])
+            lo, hi = self.cfg.commands.ang_vel_yaw
+            self.commands[:, 2] = np.clip(0.5 * wrap_to_pi(self.commands[:, 3] - heading), lo, hi)
+
+    def _push_robots(self) -> None:
+        dr = self.cfg.domain_rand
+        self.pushed = dr.push_robots and self.common_step_counter % self.push_interval == 0
+        if self.pushed:
+            v = dr.max_push_vel_xy
+            self.state[:, ST_QVEL.start : ST_QVEL.start + 2] = self.rng.uniform(
+                -v, v, size=(self.num_envs, 2)
+            )
+
+    # ------------------------------------------------------------------------------------------ observations
+    def _compute_observations(self, ids: np.ndarray | None = None, noise: bool = True) -> TensorDict:
+        sel = slice(None) if ids is None else ids
+        parts = [
+            self.base_lin_vel[sel],
+            self.base_ang_vel[sel],
+            self.projected_gravity[sel],
+            self.commands[sel, :3],
+            self.dof_pos[sel] - self.default_dof_pos,
+            self.dof_vel[sel],
+        ]
+        proprio = np.concatenate(parts, axis=1) * self.obs_scale
+        obs = [proprio, self.actions[sel]]
+        if len(self.scan_points):
+            heights = self.terrain.sample_heights(self.base_pos[sel, :2], self.yaw[sel], self.scan_points)
+            obs.append(np.clip(self.base_pos[sel, 2:3] - 0.5 - heights, -1.0, 1.0) * 5.0)
+        clean = np.concatenate(obs, axis=1)
+        clip = self.cfg.physics.clip_observations
+        np.clip(clean, -clip, clip, out=clean)
+        critic = torch.from_numpy(clean.astype(np.float32))
+        if noise and self.cfg.noise.enabled:
+            noisy = clean + self.rng.uniform(-1.0, 1.0, size=clean.shape) * self.noise_vec
+            policy = torch.from_numpy(noisy.astype(np.float32))
+        else:
+            policy = critic
+        batch = critic.shape[0]
+        return TensorDict({"policy": policy, "critic": critic}, batch_size=[batch], device=self.device)
+
+    # ------------------------------------------------------------------------------------------ tools
+    def inject_fault(self, env_ids: np.ndarray) -> None:
+        """Corrupt the state of ``env_ids`` with NaN (for tests and fault drills)."""
+        self.state[np.asarray(env_ids), ST_QVEL] = np.nan
+
+    def close(self) -> None:
+        self.rollout.close() if hasattr(self.rollout, "close") else None
+
+
+def _copy_model(model: mujoco.MjModel) -> mujoco.MjModel:
+    import copy
+
+    return copy.copy(model)
+
+
+def make_vec_env(
+    terrain: str, num_envs: int, seed: int = 0, device: str = "cpu", **overrides: Any
+) -> LocomotionEnv:
+    """Build the batched Go2 env on ``terrain`` (plane, waves, stairs, obstacles) with ``num_envs`` robots.
+
+    ``overrides`` set ``EnvConfig`` fields, nested with dicts or dotted keys, e.g.
+    ``make_vec_env("plane", 64, noise={"enabled": False}, **{"physics.num_threads": 1})``.
+    """
+    cfg = make_env_config(terrain, num_envs, **overrides)
+    return LocomotionEnv(cfg, seed=seed, device=device)
