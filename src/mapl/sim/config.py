@@ -94,7 +94,7 @@ class PhysicsConfig:
     clip_observations: float = 100.0
     solver_iterations: int = 4
     ls_iterations: int = 6
-    noslip_iterations: int = 0
+    noslip_iterations: int = 2
     num_threads: int = 2
     init_base_height: float = 0.42
 

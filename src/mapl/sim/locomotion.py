@@ -27,7 +27,7 @@ from rsl_rl.env import VecEnv
 from tensordict import TensorDict
 
 from mapl.errors import ConfigError
-from mapl.rewards.expert import ExpertReward
+from mapl.rewards.expert import ExpertReward, tracking_ang_vel, tracking_lin_vel
 from mapl.sim import state_record as sr
 from mapl.sim.config import DEFAULT_JOINT_ANGLES, EnvConfig, make_env_config
 from mapl.sim.rotations import euler_rpy, rotate, rotate_inverse, wrap_to_pi
@@ -73,6 +73,8 @@ class LocomotionEnv(VecEnv):
         self._allocate(n)
         self.reward_fn = ExpertReward(cfg.rewards.scales, self.dt, cfg.rewards.only_positive_rewards)
         self.reward_override = None  # callable(env) -> (N,) replacing the expert reward (learned rewards)
+        self.fixed_command: tuple[float, float, float] | None = None  # set by fix_commands()
+        self.step_hooks: list = []  # callables(env) run at the end of every step (trainers, recorders)
         self.reset()
 
     # ------------------------------------------------------------------------------------------ setup
@@ -81,7 +83,7 @@ class LocomotionEnv(VecEnv):
         self.terrain = None if cfg.terrain == "plane" else Terrain(cfg.terrain_grid, seed=self.rng)
         base_model = build_model(cfg.physics, self.terrain)
         dr = cfg.domain_rand
-        num_models = max(1, dr.num_friction_models) if dr.randomize_friction else 1
+        num_models = min(max(1, dr.num_friction_models), self.num_envs) if dr.randomize_friction else 1
         frictions = self.rng.uniform(*dr.friction_range, size=num_models) if dr.randomize_friction else [1.0]
         self.model_pool = []
         for mu in frictions:
@@ -127,7 +129,6 @@ class LocomotionEnv(VecEnv):
         self.air_time_at_touchdown = np.zeros((n, 4))
         self.first_contact = np.zeros((n, 4), dtype=bool)
         self.episode_length = np.zeros(n, dtype=np.int64)
-        self.episode_length_buf = torch.zeros(n, dtype=torch.long)
         self.episode_sums = {name: np.zeros(n) for name in self.reward_term_names()}
         self.terrain_levels = np.zeros(n, dtype=np.int64)
         self.terrain_cols = np.zeros(n, dtype=np.int64)
@@ -161,6 +162,15 @@ class LocomotionEnv(VecEnv):
         )
 
     # ------------------------------------------------------------------------------------------ VecEnv
+    @property
+    def episode_length_buf(self) -> torch.Tensor:
+        return torch.from_numpy(self.episode_length.copy())
+
+    @episode_length_buf.setter
+    def episode_length_buf(self, value: torch.Tensor) -> None:
+        # RSL-RL's init_at_random_ep_len writes random lengths here to desynchronise time-outs.
+        self.episode_length[:] = np.asarray(value.cpu(), dtype=np.int64)
+
     def get_observations(self) -> TensorDict:
         return self.obs_buf
 
@@ -226,7 +236,8 @@ class LocomotionEnv(VecEnv):
         extras["time_outs"] = torch.from_numpy(time_outs.copy()).to(self.device)
         extras["log"]["Sim/faults"] = float(faults.sum())
         self.fault_count += int(faults.sum())
-        self.episode_length_buf = torch.from_numpy(self.episode_length.copy())
+        for hook in self.step_hooks:
+            hook(self)
         rew = torch.from_numpy(rewards.astype(np.float32)).to(self.device)
         return self.obs_buf, rew, torch.from_numpy(dones.copy()).to(self.device), extras
 
@@ -296,6 +307,10 @@ class LocomotionEnv(VecEnv):
 
     def _compute_rewards(self) -> np.ndarray:
         self._update_air_time()
+        self.metrics = {
+            "lin_vel_tracking": tracking_lin_vel(self),
+            "ang_vel_tracking": tracking_ang_vel(self),
+        }
         total = self.reward_fn(self)
         for name, value in self.reward_fn.last_terms.items():
             self.episode_sums[name] += value
@@ -376,6 +391,11 @@ class LocomotionEnv(VecEnv):
 
     def _resample_commands(self, ids: np.ndarray) -> None:
         c, n = self.cfg.commands, ids.size
+        if self.fixed_command is not None:
+            self.commands[ids, 0], self.commands[ids, 1], self.commands[ids, 3] = self.fixed_command
+            if not c.heading_command:
+                self.commands[ids, 2] = 0.0
+            return
         self.commands[ids, 0] = self.rng.uniform(*c.lin_vel_x, size=n)
         self.commands[ids, 1] = self.rng.uniform(*c.lin_vel_y, size=n)
         if c.heading_command:
@@ -437,6 +457,13 @@ class LocomotionEnv(VecEnv):
         return TensorDict({"policy": policy, "critic": critic}, batch_size=[batch], device=self.device)
 
     # ------------------------------------------------------------------------------------------ tools
+    def fix_commands(self, vx: float, vy: float = 0.0, heading: float = 0.0) -> None:
+        """Hold the same command on every env (evaluation): no resampling, heading mode keeps ``heading``."""
+        self.fixed_command = (vx, vy, heading)
+        self._resample_commands(np.arange(self.num_envs))
+        self._apply_heading()
+        self.obs_buf = self._compute_observations()
+
     def inject_fault(self, env_ids: np.ndarray) -> None:
         """Corrupt the state of ``env_ids`` with NaN (for tests and fault drills)."""
         self.state[np.asarray(env_ids), ST_QVEL] = np.nan

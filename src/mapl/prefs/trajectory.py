@@ -1,0 +1,146 @@
+"""Cutting the env's per-step state records into fixed-length trajectories, vectorised across envs.
+
+Default horizon: H = 60 control steps = 1.2 s at 50 Hz, downsampled to M = 6 states 0.2 s apart. The paper does
+not give H; 1.2 s spans two to three trot cycles of a Go2 (0.4-0.5 s each), so a mean tracking error over the
+window is not dominated by the velocity swing within one stride, yet it is short against the 10 s between
+command changes and the 20 s episode, so an episode yields many windows and one window rarely mixes commands.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from mapl.prefs.features import SOURCE_FIELDS, downsample
+from mapl.sim.state_record import FIELDS
+
+DEFAULT_HORIZON = 60
+DEFAULT_STATES = 6
+
+#: Per-trajectory metadata columns: name -> dtype.
+META_FIELDS: dict[str, type] = {
+    "env": np.int32,  # env index it came from
+    "start_step": np.int32,  # episode_step of its first step
+    "terminal": np.uint8,  # 1 when its last state is an episode's terminal state
+    "time_out": np.uint8,  # 1 when that episode end was a time-out
+    "terrain_type": np.int16,  # at its last step
+    "terrain_level": np.int16,
+    "tag": np.int64,  # free label set by the caller (e.g. the PPO iteration)
+}
+
+
+@dataclass
+class TrajectoryBatch:
+    """n trajectories: ids, downsampled features (n, M, width), metadata (n,) and optionally raw windows."""
+
+    ids: np.ndarray
+    features: dict[str, np.ndarray]
+    meta: dict[str, np.ndarray]
+    horizon: int
+    steps: dict[str, np.ndarray] | None = None
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+    @property
+    def states(self) -> int:
+        return next(iter(self.features.values())).shape[1]
+
+    def take(self, index: np.ndarray) -> TrajectoryBatch:
+        """The trajectories at positions ``index`` (not ids)."""
+        steps = None if self.steps is None else {k: v[index] for k, v in self.steps.items()}
+        return TrajectoryBatch(
+            ids=self.ids[index],
+            features={k: v[index] for k, v in self.features.items()},
+            meta={k: v[index] for k, v in self.meta.items()},
+            horizon=self.horizon,
+            steps=steps,
+        )
+
+
+class TrajectorySink(Protocol):
+    def extend(
+        self, features: dict[str, np.ndarray], meta: dict[str, np.ndarray], horizon: int, steps=None
+    ) -> np.ndarray: ...
+
+
+@dataclass
+class TrajectoryRecorder:
+    """Feed it ``env.state_record`` after every step; finished trajectories go to ``sink`` (e.g. a buffer).
+
+    Per env, a trajectory is emitted every ``horizon`` steps of an episode. A trajectory never spans a reset:
+    steps recorded before a ``done`` row that do not fill a window are dropped. With ``terminal_windows`` an
+    episode that ends with at least ``horizon`` steps behind it also emits its last ``horizon`` steps (which
+    overlap the previous window), so falls and time-outs appear in the buffer with their terminal state.
+    """
+
+    num_envs: int
+    sink: TrajectorySink
+    horizon: int = DEFAULT_HORIZON
+    states: int = DEFAULT_STATES
+    terminal_windows: bool = True
+    keep_steps: bool = True
+    tag: int = 0
+    _ring: dict[str, np.ndarray] = field(default_factory=dict, init=False, repr=False)
+    _t: int = field(default=0, init=False)
+
+    def __post_init__(self) -> None:
+        if self.horizon < self.states:
+            raise ValueError(f"horizon {self.horizon} is shorter than the {self.states} downsampled states")
+        self._count = np.zeros(self.num_envs, np.int64)  # steps since the last window or episode start
+        self._episode = np.zeros(self.num_envs, np.int64)  # steps recorded in the current episode
+        self.emitted = 0
+
+    def _allocate(self, record: Mapping[str, np.ndarray]) -> None:
+        for name in (*SOURCE_FIELDS, "episode_step"):
+            shape, dtype, _ = FIELDS[name]
+            if name not in record:
+                raise ValueError(f"state record lacks field {name!r}")
+            if np.shape(record[name]) != (self.num_envs, *shape):
+                raise ValueError(
+                    f"state record field {name!r} has shape {np.shape(record[name])}, "
+                    f"expected {(self.num_envs, *shape)}"
+                )
+            self._ring[name] = np.zeros((self.num_envs, self.horizon, *shape), dtype)
+
+    def add(self, record: Mapping[str, np.ndarray]) -> int:
+        """Record one env step for all envs; returns how many trajectories finished on it."""
+        if not self._ring:
+            self._allocate(record)
+        slot = self._t % self.horizon
+        for name, ring in self._ring.items():
+            ring[:, slot] = record[name]
+        self._t += 1
+        self._count += 1
+        self._episode += 1
+        done = np.asarray(record["done"]).astype(bool)
+        full = self._count >= self.horizon
+        emit = full
+        if self.terminal_windows:
+            emit = full | (done & (self._episode >= self.horizon))
+        n = int(emit.sum())
+        if n:
+            self._emit(np.flatnonzero(emit), slot, record)
+        self._count[full | done] = 0
+        self._episode[done] = 0
+        return n
+
+    def _emit(self, envs: np.ndarray, slot: int, record: Mapping[str, np.ndarray]) -> None:
+        order = (slot + 1 + np.arange(self.horizon)) % self.horizon  # oldest step first
+        rows, cols = envs[:, None], order[None, :]
+        steps = {name: ring[rows, cols] for name, ring in self._ring.items()}
+        meta = {
+            "env": envs.astype(np.int32),
+            "start_step": steps.pop("episode_step")[:, 0].astype(np.int32),
+            "terminal": np.asarray(record["done"])[envs].astype(np.uint8),
+            "time_out": np.asarray(record["time_out"])[envs].astype(np.uint8),
+            "terrain_type": np.asarray(record["terrain_type"])[envs].astype(np.int16),
+            "terrain_level": np.asarray(record["terrain_level"])[envs].astype(np.int16),
+            "tag": np.full(len(envs), self.tag, np.int64),
+        }
+        features = downsample(steps, self.states)
+        self.sink.extend(features, meta, self.horizon, steps if self.keep_steps else None)
+        self.emitted += len(envs)

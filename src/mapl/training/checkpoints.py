@@ -1,0 +1,88 @@
+"""Checkpoints: saved atomically, loaded without executing anything (``torch.load(weights_only=True)``)."""
+
+from __future__ import annotations
+
+import os
+import pickle
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import torch
+from tensordict import TensorDict
+
+from mapl.errors import MaplError
+from mapl.training import run_dir as rd
+
+
+def save_checkpoint(runner: Any, path: Path, extra: dict[str, Any] | None = None) -> None:
+    """Save the runner's state (models, optimiser, iteration) to ``path`` via a temporary file."""
+    state = runner.alg.save()
+    state["iter"] = runner.current_learning_iteration
+    state["infos"] = extra or {}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(state, tmp)
+    os.replace(tmp, path)
+
+
+def read_checkpoint(path: Path) -> dict[str, Any]:
+    """Load a checkpoint file safely: tensors and plain containers only, never pickled code."""
+    path = Path(path)
+    if not path.is_file():
+        raise MaplError(f"checkpoint not found: {path}")
+    try:
+        data = torch.load(path, map_location="cpu", weights_only=True)
+    except (pickle.UnpicklingError, RuntimeError, EOFError, ValueError) as exc:
+        raise MaplError(
+            f"{path} is not a loadable mapl/RSL-RL checkpoint ({type(exc).__name__}: {exc})"
+        ) from None
+    if not isinstance(data, dict) or "actor_state_dict" not in data or "iter" not in data:
+        raise MaplError(f"{path} is not an RSL-RL checkpoint (no actor_state_dict / iter)")
+    return data
+
+
+def load_into_runner(runner: Any, path: Path) -> int:
+    """Restore a runner from ``path``; returns the iteration stored in it."""
+    data = read_checkpoint(path)
+    try:
+        runner.alg.load(data, None, True)
+    except (RuntimeError, KeyError) as exc:
+        raise MaplError(f"{path} does not match this run's networks: {exc}") from None
+    runner.current_learning_iteration = int(data["iter"])
+    return int(data["iter"])
+
+
+def resolve_checkpoint(path: str | Path) -> tuple[Path, Path | None]:
+    """(checkpoint file, run folder or None) for a run folder or a checkpoint file."""
+    path = Path(path)
+    if path.is_dir():
+        ckpt = rd.latest_checkpoint(path)
+        if ckpt is None:
+            raise MaplError(f"no checkpoint in {path} (expected {rd.CHECKPOINT_DIR}/{rd.LATEST})")
+        return ckpt, path
+    if path.is_file():
+        parent = path.parent.parent if path.parent.name == rd.CHECKPOINT_DIR else None
+        return path, parent if parent is not None and (parent / rd.CONFIG_FILE).is_file() else None
+    raise MaplError(f"checkpoint or run folder not found: {path}")
+
+
+def load_inference_policy(path: str | Path, env: Any) -> Callable[[TensorDict], torch.Tensor]:
+    """The deterministic policy of a run folder or checkpoint, for ``env`` (which fixes the obs shapes)."""
+    from rsl_rl.runners import OnPolicyRunner
+
+    ckpt, run = resolve_checkpoint(path)
+    train_cfg = rd.load_config(run)["train"] if run is not None else None
+    if train_cfg is None:
+        from mapl.training.ppo_config import make_train_config
+
+        train_cfg = make_train_config("cpu")
+    runner = OnPolicyRunner(env, train_cfg, log_dir=None, device=str(env.device))
+    load_into_runner(runner, ckpt)
+    policy = runner.get_inference_policy(device=str(env.device))
+
+    def act(obs: TensorDict) -> torch.Tensor:
+        with torch.inference_mode():
+            return policy(obs)
+
+    return act

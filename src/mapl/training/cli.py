@@ -1,0 +1,184 @@
+"""``mapl train``: PPO on the Go2 env with a chosen reward method, in a run folder."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from mapl.errors import ConfigError, MaplError
+from mapl.sim.config import TERRAINS
+
+METHODS = ("expert",)
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "train",
+        help="train a policy with PPO (RSL-RL) in a run folder",
+        description=(
+            "Train a Go2 locomotion policy with RSL-RL PPO. The run folder gets config.yaml, TensorBoard logs, "
+            "metrics.csv, train.log and checkpoints; --resume continues a run from its last finished iteration."
+        ),
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument("--method", choices=METHODS, default="expert", help="reward method")
+    p.add_argument("--terrain", choices=TERRAINS, default="plane")
+    p.add_argument("--num-envs", type=int, default=None, help="parallel robots (default: the preset's)")
+    p.add_argument("--iterations", type=int, default=300, help="PPO iterations to run (more, with --resume)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", type=Path, default=None, help="run folder (default: runs/METHOD-TERRAIN-sSEED)")
+    p.add_argument(
+        "--resume", action="store_true", help="continue the run in --out from its latest checkpoint"
+    )
+    p.add_argument("--preset", choices=("cpu", "paper"), default="cpu", help="PPO preset (docs/training.md)")
+    p.add_argument("--device", default="cpu", help="torch device for the policy and tensors")
+    p.add_argument("--config", type=Path, default=None, help="YAML file with 'env:' and 'train:' overrides")
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override one setting, e.g. env.noise.enabled=false or train.algorithm.learning_rate=5e-4",
+    )
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=run_train)
+
+
+def parse_overrides(items: list[str]) -> dict[str, dict[str, Any]]:
+    """``section.key.sub=value`` strings into {'env': {...}, 'train': {...}} (values parsed as YAML)."""
+    out: dict[str, dict[str, Any]] = {"env": {}, "train": {}}
+    for item in items:
+        key, sep, raw = item.partition("=")
+        section, _, rest = key.partition(".")
+        if not sep or section not in out or not rest:
+            raise ConfigError(f"bad --set {item!r}: expected env.KEY=VALUE or train.KEY=VALUE")
+        try:
+            value = yaml.safe_load(raw)
+        except yaml.YAMLError:
+            value = raw
+        node = out[section]
+        parts = rest.split(".")
+        for part in parts[:-1]:
+            node = node.setdefault(part, {})
+        node[parts[-1]] = value
+    return out
+
+
+def load_config_file(path: Path | None) -> dict[str, dict[str, Any]]:
+    if path is None:
+        return {"env": {}, "train": {}}
+    if not path.is_file():
+        raise ConfigError(f"config file not found: {path}")
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{path} is not valid YAML: {exc}") from None
+    if not isinstance(data, dict) or set(data) - {"env", "train"}:
+        raise ConfigError(f"{path}: expected only top-level 'env:' and 'train:' sections")
+    return {"env": data.get("env") or {}, "train": data.get("train") or {}}
+
+
+def _deep_merge(base: dict, extra: dict) -> dict:
+    for key, value in extra.items():
+        if isinstance(value, dict) and isinstance(base.get(key), dict):
+            _deep_merge(base[key], value)
+        else:
+            base[key] = value
+    return base
+
+
+def build_run_config(args: argparse.Namespace) -> dict[str, Any]:
+    """The resolved config of a new run from the command line (validated by building the env config)."""
+    from mapl.sim.config import make_env_config
+    from mapl.training import run_dir as rd
+    from mapl.training.ppo_config import make_train_config, preset_num_envs
+
+    file_cfg = load_config_file(args.config)
+    cli_cfg = parse_overrides(args.overrides)
+    env_over = _deep_merge(file_cfg["env"], cli_cfg["env"])
+    train_over = _deep_merge(file_cfg["train"], cli_cfg["train"])
+    num_envs = args.num_envs or env_over.pop("num_envs", None) or preset_num_envs(args.preset)
+    env_over.pop("terrain", None)
+    env_cfg = make_env_config(args.terrain, int(num_envs), **env_over)
+    train_cfg = make_train_config(args.preset, **train_over)
+    return {
+        "method": args.method,
+        "seed": args.seed,
+        "preset": args.preset,
+        "device": args.device,
+        "env": rd.env_config_to_dict(env_cfg),
+        "train": train_cfg,
+    }
+
+
+def run_train(args: argparse.Namespace) -> int:
+    from mapl.sim.locomotion import LocomotionEnv, resolve_device
+    from mapl.training import run_dir as rd
+    from mapl.training.trainer import Trainer, seed_everything
+
+    if args.iterations < 0:
+        raise ConfigError("--iterations must be >= 0")
+    resolve_device(args.device)
+    run_dir = args.out or Path("runs") / f"{args.method}-{args.terrain}-s{args.seed}"
+    if args.resume:
+        config = rd.load_config(run_dir)
+    else:
+        if rd.latest_checkpoint(run_dir) is not None:
+            raise MaplError(
+                f"{run_dir} already holds a run: pass --resume to continue it, or choose another --out"
+            )
+        config = build_run_config(args)
+        run_dir.mkdir(parents=True, exist_ok=True)
+        rd.save_config(run_dir, config)
+    seed_everything(int(config["seed"]))
+    env_cfg = rd.env_config_from_dict(config["env"])
+    env = LocomotionEnv(env_cfg, seed=int(config["seed"]), device=config.get("device", args.device))
+    trainer = Trainer(run_dir, config, env, resume=args.resume)
+    start = time.time()
+    trainer.train(args.iterations, show_progress=not args.no_progress)
+    summary = summarize(run_dir, minutes=(time.time() - start) / 60)
+    rd.write_summary(run_dir, summary)
+    print(format_summary(summary))
+    return 0
+
+
+def summarize(run_dir: Path, minutes: float, window: int = 10) -> dict[str, Any]:
+    """Final metrics: means over the last ``window`` iterations of metrics.csv."""
+    import csv
+
+    path = run_dir / "metrics.csv"
+    rows = list(csv.DictReader(path.open())) if path.is_file() else []
+    tail = rows[-window:]
+    keys = (
+        "lin_vel_tracking",
+        "ang_vel_tracking",
+        "lin_vel_tracking_weighted",
+        "ang_vel_tracking_weighted",
+        "base_height",
+        "terrain_level",
+    )
+    summary: dict[str, Any] = {
+        "run_dir": str(run_dir),
+        "iterations": len(rows),
+        "session_minutes": round(minutes, 2),
+    }
+    if tail:
+        summary.update({k: round(sum(float(r[k]) for r in tail) / len(tail), 4) for k in keys})
+        summary["env_steps"] = int(tail[-1]["env_steps"])
+        summary["wall_time_min"] = round(float(tail[-1]["wall_time_s"]) / 60, 2)
+        summary["faults"] = int(sum(float(r["faults"]) for r in rows))
+    return summary
+
+
+def format_summary(summary: dict[str, Any]) -> str:
+    lines = ["", "== training summary (means over the last 10 iterations) =="]
+    for key, value in summary.items():
+        lines.append(f"  {key:28s} {value}")
+    lines.append(f"run written to: {summary['run_dir']}")
+    return "\n".join(lines) + "\n" + json.dumps(summary)

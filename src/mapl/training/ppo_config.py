@@ -1,0 +1,76 @@
+"""RSL-RL PPO configurations: the paper's (Legged Gym's) settings and a CPU preset sized for 2 cores."""
+
+from __future__ import annotations
+
+import copy
+from typing import Any
+
+from mapl.errors import ConfigError
+
+_BASE: dict[str, Any] = {
+    "num_steps_per_env": 24,
+    "save_interval": 50,
+    "obs_groups": {"actor": ["policy"], "critic": ["critic"]},
+    "logger": "tensorboard",
+    "check_for_nan": True,
+    "algorithm": {
+        "class_name": "PPO",
+        "clip_param": 0.2,
+        "entropy_coef": 0.01,
+        "desired_kl": 0.01,
+        "schedule": "adaptive",
+        "num_learning_epochs": 5,
+        "num_mini_batches": 4,
+        "gamma": 0.99,
+        "lam": 0.95,
+        "learning_rate": 1e-3,
+        "max_grad_norm": 1.0,
+        "value_loss_coef": 1.0,
+        "use_clipped_value_loss": True,
+    },
+    "actor": {
+        "class_name": "MLPModel",
+        "hidden_dims": [512, 256, 128],
+        "activation": "elu",
+        "obs_normalization": False,
+        "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": 1.0},
+    },
+    "critic": {
+        "class_name": "MLPModel",
+        "hidden_dims": [512, 256, 128],
+        "activation": "elu",
+        "obs_normalization": False,
+    },
+}
+
+#: preset name -> (num_envs, overrides of the base config). "paper": 4096 envs x 24 steps, minibatch
+#: 4096 x 6, 512-256-128 nets (the MAPL appendix / Legged Gym). "cpu": 1024 envs and 128-128-128 nets,
+#: about 1.6 s per iteration on 2 cores (docs/benchmarks.md).
+PRESETS: dict[str, tuple[int, dict[str, Any]]] = {
+    "paper": (4096, {}),
+    "cpu": (1024, {"actor": {"hidden_dims": [128, 128, 128]}, "critic": {"hidden_dims": [128, 128, 128]}}),
+}
+
+
+def _merge(base: dict, extra: dict) -> dict:
+    for key, value in extra.items():
+        if isinstance(value, dict) and isinstance(base.get(key), dict):
+            _merge(base[key], value)
+        else:
+            base[key] = value
+    return base
+
+
+def make_train_config(preset: str = "cpu", **overrides: Any) -> dict[str, Any]:
+    """A fresh RSL-RL runner config (RSL-RL writes into it, so never share one between runners)."""
+    if preset not in PRESETS:
+        raise ConfigError(f"unknown PPO preset {preset!r}: choose one of {', '.join(PRESETS)}")
+    cfg = copy.deepcopy(_BASE)
+    _merge(cfg, copy.deepcopy(PRESETS[preset][1]))
+    return _merge(cfg, copy.deepcopy(overrides))
+
+
+def preset_num_envs(preset: str) -> int:
+    if preset not in PRESETS:
+        raise ConfigError(f"unknown PPO preset {preset!r}: choose one of {', '.join(PRESETS)}")
+    return PRESETS[preset][0]

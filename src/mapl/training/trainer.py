@@ -1,0 +1,198 @@
+"""PPO training of a policy on the Go2 env with RSL-RL: run folder, metrics, checkpoints, resume, progress.
+
+RSL-RL's runner has no callbacks, so the trainer hooks into the env's step: the first step of iteration
+``k + 1`` is the moment iteration ``k``'s update has finished, which is when metrics are written and
+``checkpoints/latest.pt`` is replaced. A killed run therefore loses at most the iteration in flight.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import random
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from rsl_rl.runners import OnPolicyRunner
+from tqdm import tqdm
+
+from mapl.errors import MaplError
+from mapl.sim.locomotion import LocomotionEnv
+from mapl.training import run_dir as rd
+from mapl.training.checkpoints import load_into_runner, save_checkpoint
+
+METRIC_FIELDS = (
+    "iteration",
+    "env_steps",
+    "wall_time_s",
+    "lin_vel_tracking",
+    "ang_vel_tracking",
+    "lin_vel_tracking_weighted",
+    "ang_vel_tracking_weighted",
+    "terrain_level",
+    "base_height",
+    "faults",
+)
+
+
+def seed_everything(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+
+
+class IterationMetrics:
+    """Per-iteration averages of the paper's tracking metrics, accumulated in the env's step hook."""
+
+    def __init__(self, num_rows: int, weighted: bool):
+        self.num_rows, self.weighted = num_rows, weighted
+        self.reset()
+
+    def reset(self) -> None:
+        self.sums = dict.fromkeys(METRIC_FIELDS[3:-1], 0.0)
+        self.steps = 0
+
+    def update(self, env: LocomotionEnv) -> None:
+        lin, ang = env.metrics["lin_vel_tracking"], env.metrics["ang_vel_tracking"]
+        weight = (env.terrain_levels + 1) / self.num_rows if self.weighted else 1.0
+        self.sums["lin_vel_tracking"] += float(lin.mean())
+        self.sums["ang_vel_tracking"] += float(ang.mean())
+        self.sums["lin_vel_tracking_weighted"] += float(np.mean(lin * weight))
+        self.sums["ang_vel_tracking_weighted"] += float(np.mean(ang * weight))
+        self.sums["terrain_level"] += float(env.terrain_levels.mean())
+        self.sums["base_height"] += float(env.base_height.mean())
+        self.steps += 1
+
+    def means(self) -> dict[str, float]:
+        n = max(self.steps, 1)
+        return {k: v / n for k, v in self.sums.items()}
+
+
+class Trainer:
+    """Owns one run: env, RSL-RL runner, run folder, metrics and checkpoints."""
+
+    def __init__(self, run_dir: Path, config: dict[str, Any], env: LocomotionEnv, resume: bool = False):
+        self.run_dir = Path(run_dir)
+        self.config = config
+        self.env = env
+        self.train_cfg = config["train"]
+        self.steps_per_iter = int(self.train_cfg["num_steps_per_env"])
+        self.iteration_hooks: list[Callable[[int], None]] = []  # called with the finished iteration index
+        self.metrics = IterationMetrics(env.cfg.terrain_grid.num_rows, weighted=env.terrain is not None)
+        self.runner = OnPolicyRunner(
+            env, self._fresh_train_cfg(), log_dir=str(self.run_dir), device=str(env.device)
+        )
+        self.start_iteration = 0
+        self.wall_time_offset = 0.0
+        self.env_steps_offset = 0
+        if resume:
+            self._resume()
+        self._steps_in_learn = 0
+        self._faults_at_iter_start = env.fault_count
+        env.step_hooks.append(self._on_step)
+
+    def _fresh_train_cfg(self) -> dict[str, Any]:
+        import copy
+
+        return copy.deepcopy(self.train_cfg)
+
+    # ---------------------------------------------------------------------------------------- resume
+    def _resume(self) -> None:
+        ckpt = rd.latest_checkpoint(self.run_dir)
+        if ckpt is None:
+            raise MaplError(f"--resume: no checkpoint in {self.run_dir / rd.CHECKPOINT_DIR}")
+        it = load_into_runner(self.runner, ckpt)
+        info = torch.load(ckpt, map_location="cpu", weights_only=True).get("infos") or {}
+        self.wall_time_offset = float(info.get("wall_time_s", 0.0))
+        self.env_steps_offset = int(info.get("env_steps", 0))
+        # RSL-RL stores the index of the last finished iteration: continue with the next one.
+        self.start_iteration = it + 1
+        self.runner.current_learning_iteration = self.start_iteration
+        self._truncate_metrics(it)
+
+    def _truncate_metrics(self, last_iteration: int) -> None:
+        path = self.run_dir / "metrics.csv"
+        if not path.is_file():
+            return
+        with path.open() as fh:
+            rows = [r for r in csv.DictReader(fh) if int(r["iteration"]) <= last_iteration]
+        with path.open("w", newline="") as fh:
+            writer = csv.DictWriter(fh, fieldnames=METRIC_FIELDS)
+            writer.writeheader()
+            writer.writerows(rows)
+
+    # ---------------------------------------------------------------------------------------- loop
+    def train(self, num_iterations: int, show_progress: bool = True) -> dict[str, float]:
+        """Run ``num_iterations`` more PPO iterations; returns the last iteration's metrics."""
+        if num_iterations <= 0:
+            return {}
+        self._t0 = time.time()
+        self._learn_start = self.runner.current_learning_iteration
+        self._last_metrics: dict[str, float] = {}
+        self._steps_in_learn = 0
+        total = self._learn_start + num_iterations
+        self.progress = tqdm(
+            total=total,
+            initial=self._learn_start,
+            desc="PPO",
+            unit="it",
+            disable=not show_progress,
+            dynamic_ncols=True,
+        )
+        log_path = self.run_dir / "train.log"
+        fresh = self._learn_start == 0
+        try:
+            with log_path.open("a") as log, contextlib.redirect_stdout(log):
+                self.runner.learn(num_iterations, init_at_random_ep_len=fresh)
+                self._finish_iteration(self.runner.current_learning_iteration)
+        finally:
+            self.progress.close()
+        # Next call of learn() must not repeat the last iteration index (RSL-RL gotcha).
+        self.runner.current_learning_iteration += 1
+        return self._last_metrics
+
+    def _on_step(self, env: LocomotionEnv) -> None:
+        if self._steps_in_learn and self._steps_in_learn % self.steps_per_iter == 0:
+            self._finish_iteration(self._learn_start + self._steps_in_learn // self.steps_per_iter - 1)
+        self.metrics.update(env)
+        self._steps_in_learn += 1
+
+    def _finish_iteration(self, iteration: int) -> None:
+        """Record metrics and checkpoint for a finished iteration (its PPO update included)."""
+        means = self.metrics.means()
+        self.metrics.reset()
+        means["faults"] = float(self.env.fault_count - self._faults_at_iter_start)
+        self._faults_at_iter_start = self.env.fault_count
+        done_iters = iteration + 1
+        env_steps = done_iters * self.steps_per_iter * self.env.num_envs
+        wall = self.wall_time_offset + (time.time() - self._t0)
+        row = {"iteration": iteration, "env_steps": env_steps, "wall_time_s": round(wall, 2), **means}
+        self._write_metrics_row(row)
+        writer = self.runner.logger.writer
+        if writer is not None:
+            for key in METRIC_FIELDS[3:]:
+                writer.add_scalar(f"Metrics/{key}", means[key], iteration)
+        self.runner.current_learning_iteration = iteration
+        info = {"wall_time_s": wall, "env_steps": env_steps}
+        save_checkpoint(self.runner, self.run_dir / rd.CHECKPOINT_DIR / rd.LATEST, info)
+        self._last_metrics = row
+        for hook in self.iteration_hooks:
+            hook(iteration)
+        self.progress.n = done_iters
+        self.progress.set_postfix(
+            lin=f"{means['lin_vel_tracking']:.3f}", ang=f"{means['ang_vel_tracking']:.3f}"
+        )
+        self.progress.refresh()
+
+    def _write_metrics_row(self, row: dict[str, Any]) -> None:
+        path = self.run_dir / "metrics.csv"
+        new = not path.is_file()
+        with path.open("a", newline="") as fh:
+            writer = csv.DictWriter(fh, fieldnames=METRIC_FIELDS)
+            if new:
+                writer.writeheader()
+            writer.writerow({k: row.get(k, "") for k in METRIC_FIELDS})
