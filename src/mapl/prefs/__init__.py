@@ -1,0 +1,59 @@
+"""Preference elicitation: trajectories, objectives, teachers (LLM or offline rules), votes and the label store.
+
+Typical use inside a training loop (see docs/preferences.md)::
+
+    buffer = TrajectoryBuffer(capacity=1000)
+    recorder = TrajectoryRecorder(env.num_envs, buffer)        # then, after every env.step():
+    recorder.add(env.state_record)
+
+    store = LabelStore.open(run_dir / "labels.sqlite")
+    objectives = load_objectives()                              # velocity, stability, smoothness
+    labeler = Labeler(store, RuleTeacher(), build_queries("momq", objectives))
+    pairs = buffer.sample_pairs(100, rng)                       # (n, 2) trajectory ids
+    store.add_trajectories(buffer.get(np.unique(pairs)))
+    summary = labeler.label(store.add_pairs(pairs[:, 0], pairs[:, 1], round=it))
+    data = store.preference_data([o.name for o in objectives])  # features + y per objective
+"""
+
+from mapl.prefs.buffer import TrajectoryBuffer, sample_pairs
+from mapl.prefs.features import FEATURES, downsample
+from mapl.prefs.labeler import Labeler, LabelSettings, LabelSummary
+from mapl.prefs.llm import LLMConfig, LLMTeacher
+from mapl.prefs.objectives import Objective, load_objective_file, load_objectives
+from mapl.prefs.parsing import parse_reply
+from mapl.prefs.prompts import PairBatch, Query, build_queries, render
+from mapl.prefs.rule_teacher import RuleTeacher
+from mapl.prefs.store import LabelStore, PreferenceData
+from mapl.prefs.teacher import Reply, Request, Teacher, TeacherError
+from mapl.prefs.trajectory import TrajectoryBatch, TrajectoryRecorder
+from mapl.prefs.votes import vote
+
+__all__ = [
+    "FEATURES",
+    "LLMConfig",
+    "LLMTeacher",
+    "LabelSettings",
+    "LabelStore",
+    "LabelSummary",
+    "Labeler",
+    "Objective",
+    "PairBatch",
+    "PreferenceData",
+    "Query",
+    "Reply",
+    "Request",
+    "RuleTeacher",
+    "Teacher",
+    "TeacherError",
+    "TrajectoryBatch",
+    "TrajectoryBuffer",
+    "TrajectoryRecorder",
+    "build_queries",
+    "downsample",
+    "load_objective_file",
+    "load_objectives",
+    "parse_reply",
+    "render",
+    "sample_pairs",
+    "vote",
+]

@@ -13,6 +13,17 @@ from mapl.prefs.trajectory import META_FIELDS, TrajectoryBatch
 
 FILE_FORMAT = "mapl-trajectories"
 FILE_VERSION = 1
+RUN_TRAJECTORY_FILE = "trajectories.npz"  # a run folder's buffer file
+
+
+def sample_pairs(ids: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+    """(n, 2) uniformly drawn pairs of distinct entries of ``ids``."""
+    ids = np.asarray(ids)
+    if len(ids) < 2:
+        raise ValueError("need at least 2 trajectories to sample pairs")
+    i = rng.integers(0, len(ids), n)
+    j = (i + rng.integers(1, len(ids), n)) % len(ids)
+    return ids[np.stack([i, j], axis=1)]
 
 
 class TrajectoryBuffer:
@@ -89,12 +100,8 @@ class TrajectoryBuffer:
         return self.get(self.ids)
 
     def sample_pairs(self, n: int, rng: np.random.Generator) -> np.ndarray:
-        """(n, 2) ids of uniformly drawn pairs of distinct trajectories."""
-        if self.size < 2:
-            raise ValueError("need at least 2 trajectories to sample pairs")
-        i = rng.integers(0, self.size, n)
-        j = (i + rng.integers(1, self.size, n)) % self.size
-        return self.ids[np.stack([i, j], axis=1)]
+        """(n, 2) ids of uniformly drawn pairs of distinct trajectories held."""
+        return sample_pairs(self.ids, n, rng)
 
     # --- files -------------------------------------------------------------------------------------------
 

@@ -210,7 +210,7 @@ def render_data(query: Query, batch: PairBatch) -> dict:
         {"pair": i, **{side: {name: cols[side][name][i] for name, _ in feats} for side in cols}}
         for i in range(len(batch))
     ]
-    task = {"strategy": query.strategy, "objectives": [o.name for o in query.objectives]}
+    task = {"strategy": query.strategy, "objectives": [o.name for o in query.objectives], "steps": batch.horizon}
     return {"task": task, "pairs": pairs}
 
 

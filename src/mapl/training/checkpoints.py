@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import copy
 import os
 import pickle
 from collections.abc import Callable
@@ -34,9 +36,7 @@ def read_checkpoint(path: Path) -> dict[str, Any]:
     try:
         data = torch.load(path, map_location="cpu", weights_only=True)
     except (pickle.UnpicklingError, RuntimeError, EOFError, ValueError) as exc:
-        raise MaplError(
-            f"{path} is not a loadable mapl/RSL-RL checkpoint ({type(exc).__name__}: {exc})"
-        ) from None
+        raise MaplError(f"{path} is not a loadable mapl/RSL-RL checkpoint ({type(exc).__name__}: {exc})") from None
     if not isinstance(data, dict) or "actor_state_dict" not in data or "iter" not in data:
         raise MaplError(f"{path} is not an RSL-RL checkpoint (no actor_state_dict / iter)")
     return data
@@ -77,7 +77,8 @@ def load_inference_policy(path: str | Path, env: Any) -> Callable[[TensorDict], 
         from mapl.training.ppo_config import make_train_config
 
         train_cfg = make_train_config("cpu")
-    runner = OnPolicyRunner(env, train_cfg, log_dir=None, device=str(env.device))
+    with open(os.devnull, "w") as sink, contextlib.redirect_stdout(sink):  # RSL-RL prints the networks
+        runner = OnPolicyRunner(env, copy.deepcopy(train_cfg), log_dir=None, device=str(env.device))
     load_into_runner(runner, ckpt)
     policy = runner.get_inference_policy(device=str(env.device))
 

@@ -32,9 +32,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--iterations", type=int, default=300, help="PPO iterations to run (more, with --resume)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", type=Path, default=None, help="run folder (default: runs/METHOD-TERRAIN-sSEED)")
-    p.add_argument(
-        "--resume", action="store_true", help="continue the run in --out from its latest checkpoint"
-    )
+    p.add_argument("--resume", action="store_true", help="continue the run in --out from its latest checkpoint")
     p.add_argument("--preset", choices=("cpu", "paper"), default="cpu", help="PPO preset (docs/training.md)")
     p.add_argument("--device", default="cpu", help="torch device for the policy and tensors")
     p.add_argument("--config", type=Path, default=None, help="YAML file with 'env:' and 'train:' overrides")
@@ -130,9 +128,7 @@ def run_train(args: argparse.Namespace) -> int:
         config = rd.load_config(run_dir)
     else:
         if rd.latest_checkpoint(run_dir) is not None:
-            raise MaplError(
-                f"{run_dir} already holds a run: pass --resume to continue it, or choose another --out"
-            )
+            raise MaplError(f"{run_dir} already holds a run: pass --resume to continue it, or choose another --out")
         config = build_run_config(args)
         run_dir.mkdir(parents=True, exist_ok=True)
         rd.save_config(run_dir, config)

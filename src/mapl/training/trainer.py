@@ -83,9 +83,7 @@ class Trainer:
         self.steps_per_iter = int(self.train_cfg["num_steps_per_env"])
         self.iteration_hooks: list[Callable[[int], None]] = []  # called with the finished iteration index
         self.metrics = IterationMetrics(env.cfg.terrain_grid.num_rows, weighted=env.terrain is not None)
-        self.runner = OnPolicyRunner(
-            env, self._fresh_train_cfg(), log_dir=str(self.run_dir), device=str(env.device)
-        )
+        self.runner = OnPolicyRunner(env, self._fresh_train_cfg(), log_dir=str(self.run_dir), device=str(env.device))
         self.start_iteration = 0
         self.wall_time_offset = 0.0
         self.env_steps_offset = 0
@@ -183,9 +181,7 @@ class Trainer:
         for hook in self.iteration_hooks:
             hook(iteration)
         self.progress.n = done_iters
-        self.progress.set_postfix(
-            lin=f"{means['lin_vel_tracking']:.3f}", ang=f"{means['ang_vel_tracking']:.3f}"
-        )
+        self.progress.set_postfix(lin=f"{means['lin_vel_tracking']:.3f}", ang=f"{means['ang_vel_tracking']:.3f}")
         self.progress.refresh()
 
     def _write_metrics_row(self, row: dict[str, Any]) -> None:

@@ -1,0 +1,108 @@
+"""``mapl eval``: run a trained checkpoint and report the paper's metrics as JSON and a table."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from mapl.errors import ConfigError
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "eval",
+        help="evaluate a run's policy: tracking rewards and the forward-velocity error sweep",
+        description=(
+            "Roll out a run's latest (or a given) checkpoint deterministically. Reports the linear and angular "
+            "velocity tracking rewards (exp kernel, sigma 0.25; difficulty-weighted on uneven terrains), the "
+            "walking posture, and the forward-velocity error at fixed commands (20-step windows over 500 steps)."
+        ),
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument("run_dir", type=Path, help="run folder (or a checkpoint file inside one)")
+    p.add_argument("--checkpoint", type=Path, default=None, help="checkpoint file (default: the run's latest)")
+    p.add_argument("--num-envs", type=int, default=64)
+    p.add_argument("--steps", type=int, default=500, help="steps of the tracking rollout and of each sweep point")
+    p.add_argument("--commands", default="0.4,0.5,0.6,0.7,0.8,0.9,1.0", help="forward commands (m/s), comma list")
+    p.add_argument("--seed", type=int, default=1234)
+    p.add_argument("--out", type=Path, default=None, help="JSON output (default: RUN_DIR/eval.json)")
+    p.set_defaults(func=run_eval)
+
+    q = subparsers.add_parser(
+        "plot",
+        help="learning curves of run folders (mean and standard error over seeds)",
+        description="Plot a metric of metrics.csv for run folders; runs named NAME-sSEED are grouped by NAME.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    q.add_argument("run_dirs", type=Path, nargs="+")
+    q.add_argument("--metric", default="lin_vel_tracking")
+    q.add_argument("--x", choices=("env_steps", "wall_time_s", "iteration"), default="env_steps")
+    q.add_argument("--smooth", type=int, default=5, help="moving-average window (iterations)")
+    q.add_argument("--out", type=Path, default=Path("learning_curve.png"))
+    q.set_defaults(func=run_plot)
+
+
+def run_plot(args: argparse.Namespace) -> int:
+    from mapl.eval.plots import plot_learning_curves
+
+    for run in args.run_dirs:
+        if not (run / "metrics.csv").is_file():
+            raise ConfigError(f"{run} has no metrics.csv")
+    print(f"written to {plot_learning_curves(args.run_dirs, args.out, args.metric, args.x, args.smooth)}")
+    return 0
+
+
+def run_eval(args: argparse.Namespace) -> int:
+    import torch
+
+    from mapl.eval.metrics import tracking_rewards, velocity_error_sweep
+    from mapl.sim.locomotion import LocomotionEnv
+    from mapl.training import run_dir as rd
+    from mapl.training.checkpoints import load_inference_policy, resolve_checkpoint
+
+    ckpt, run = resolve_checkpoint(args.checkpoint or args.run_dir)
+    run = run or (args.run_dir if args.run_dir.is_dir() else None)
+    if run is None:
+        raise ConfigError(f"cannot find the run folder (config.yaml) for {args.checkpoint or args.run_dir}")
+    try:
+        commands = [float(c) for c in args.commands.split(",") if c.strip()]
+    except ValueError:
+        raise ConfigError(f"--commands must be a comma-separated list of numbers, got {args.commands!r}") from None
+    if args.num_envs < 1 or args.steps < 20:
+        raise ConfigError("--num-envs must be >= 1 and --steps >= 20")
+    config = rd.load_config(run)
+    env_dict = dict(config["env"], num_envs=args.num_envs)
+    env_dict["domain_rand"] = dict(env_dict.get("domain_rand", {}), push_robots=False)
+    env = LocomotionEnv(rd.env_config_from_dict(env_dict), seed=args.seed, device=config.get("device", "cpu"))
+    torch.manual_seed(args.seed)
+    policy = load_inference_policy(ckpt, env)
+    result = {
+        "run_dir": str(run),
+        "checkpoint": str(ckpt),
+        "terrain": env.cfg.terrain,
+        "num_envs": args.num_envs,
+        "tracking": tracking_rewards(env, policy, args.steps),
+        "velocity_error": velocity_error_sweep(env, policy, commands, steps=args.steps),
+    }
+    out = args.out or run / "eval.json"
+    out.write_text(json.dumps(result, indent=2))
+    print(format_table(result))
+    print(f"written to {out}")
+    return 0
+
+
+def format_table(result: dict) -> str:
+    lines = [f"evaluation of {result['checkpoint']} on {result['terrain']} ({result['num_envs']} envs)", ""]
+    for key, value in result["tracking"].items():
+        lines.append(f"  {key:30s} {value:8.4f}")
+    lines += ["", "  command m/s   mean vx   |error| mean   |error| std over envs"]
+    for row in result["velocity_error"]:
+        lines.append(
+            f"  {row['command']:11.2f} {row['mean_vx']:9.3f} {row['abs_error_mean']:14.3f} {row['abs_error_std']:12.3f}"
+        )
+    mean_err = np.mean([r["abs_error_mean"] for r in result["velocity_error"]])
+    lines.append(f"  mean forward-velocity error over the sweep: {mean_err:.3f} m/s")
+    return "\n".join(lines)

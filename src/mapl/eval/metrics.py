@@ -1,0 +1,79 @@
+"""Evaluation of a trained policy: the paper's tracking rewards and the forward-velocity error sweep."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+import torch
+from tensordict import TensorDict
+
+from mapl.sim.locomotion import LocomotionEnv
+
+Policy = Callable[[TensorDict], torch.Tensor]
+
+
+def tracking_rewards(env: LocomotionEnv, policy: Policy, steps: int) -> dict[str, float]:
+    """Mean per-step tracking kernels (exp(-err^2 / 0.25)) under the env's random commands, plus posture.
+
+    On uneven terrains the difficulty-weighted versions ``r * (d + 1) / D_max`` are reported too. Posture
+    (base height above the terrain, roll, pitch) is averaged over steps where the xy command is non-zero.
+    """
+    num_rows = env.cfg.terrain_grid.num_rows
+    lin, ang, lin_w, ang_w, height, roll, pitch = ([] for _ in range(7))
+    obs = env.get_observations()
+    for _ in range(steps):
+        obs, _, _, _ = env.step(policy(obs))
+        weight = (env.terrain_levels + 1) / num_rows if env.terrain is not None else np.ones(env.num_envs)
+        lin.append(env.metrics["lin_vel_tracking"])
+        ang.append(env.metrics["ang_vel_tracking"])
+        lin_w.append(env.metrics["lin_vel_tracking"] * weight)
+        ang_w.append(env.metrics["ang_vel_tracking"] * weight)
+        moving = np.linalg.norm(env.state_record["commands"][:, :2], axis=1) > 0.2
+        height.append(np.where(moving, env.state_record["base_height"], np.nan))
+        roll.append(np.where(moving, env.state_record["roll"], np.nan))
+        pitch.append(np.where(moving, env.state_record["pitch"], np.nan))
+    out = {
+        "lin_vel_tracking": float(np.mean(lin)),
+        "ang_vel_tracking": float(np.mean(ang)),
+        "lin_vel_tracking_weighted": float(np.mean(lin_w)),
+        "ang_vel_tracking_weighted": float(np.mean(ang_w)),
+        "walking_base_height_mean": float(np.nanmean(height)),
+        "walking_base_height_std": float(np.nanstd(height)),
+        "walking_abs_roll_mean": float(np.nanmean(np.abs(roll))),
+        "walking_abs_pitch_mean": float(np.nanmean(np.abs(pitch))),
+    }
+    if env.terrain is not None:
+        out["terrain_level_mean"] = float(env.terrain_levels.mean())
+    return out
+
+
+def velocity_error_sweep(
+    env: LocomotionEnv, policy: Policy, commands: list[float], steps: int = 500, interval: int = 20
+) -> list[dict[str, float]]:
+    """Forward-velocity error at fixed forward commands (the paper's velocity-error figure).
+
+    For each command v (vy = 0, heading 0) every env is reset and rolled out ``steps`` steps; the base
+    forward velocity is averaged over consecutive ``interval``-step windows and the error is the mean
+    |window average - v| over windows and envs.
+    """
+    rows = []
+    for v in commands:
+        env.fix_commands(float(v), 0.0, 0.0)
+        obs = env.reset()
+        vx = np.zeros((steps, env.num_envs))
+        for t in range(steps):
+            obs, _, _, _ = env.step(policy(obs))
+            vx[t] = env.state_record["base_lin_vel"][:, 0]
+        windows = vx[: steps - steps % interval].reshape(-1, interval, env.num_envs).mean(axis=1)
+        err = np.abs(windows - v)
+        rows.append(
+            {
+                "command": float(v),
+                "mean_vx": float(windows.mean()),
+                "abs_error_mean": float(err.mean()),
+                "abs_error_std": float(err.mean(axis=0).std()),
+            }
+        )
+    env.fixed_command = None
+    return rows

@@ -1,0 +1,73 @@
+"""Learning curves from run folders' metrics.csv: mean and standard error across seeds per group."""
+
+from __future__ import annotations
+
+import csv
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+
+def read_metrics(run_dir: Path) -> dict[str, np.ndarray]:
+    """Columns of RUN/metrics.csv as float arrays."""
+    path = Path(run_dir) / "metrics.csv"
+    with path.open() as fh:
+        rows = list(csv.DictReader(fh))
+    if not rows:
+        return {}
+    return {key: np.array([float(r[key]) for r in rows]) for key in rows[0]}
+
+
+def group_runs(run_dirs: list[Path]) -> dict[str, list[Path]]:
+    """Group run folders by name with the seed suffix removed (``expert-plane-s0`` -> ``expert-plane``)."""
+    groups: dict[str, list[Path]] = defaultdict(list)
+    for run in run_dirs:
+        name = Path(run).name
+        base, sep, tail = name.rpartition("-s")
+        groups[base if sep and tail.isdigit() else name].append(Path(run))
+    return dict(groups)
+
+
+def plot_learning_curves(
+    run_dirs: list[Path], out: Path, metric: str = "lin_vel_tracking", x: str = "env_steps", smooth: int = 5
+) -> Path:
+    """Plot ``metric`` against ``x`` (env_steps, wall_time_s or iteration): one line per group, mean +- s.e."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+    for label, runs in sorted(group_runs(run_dirs).items()):
+        curves = [read_metrics(r) for r in runs]
+        curves = [c for c in curves if c]
+        if not curves:
+            continue
+        n = min(len(c[metric]) for c in curves)
+        ys = np.stack([_moving_average(c[metric][:n], smooth) for c in curves])
+        xs = curves[0][x][:n]
+        if x == "wall_time_s":
+            xs = np.mean([c[x][:n] for c in curves], axis=0) / 60.0
+        mean = ys.mean(axis=0)
+        ax.plot(xs, mean, label=f"{label} (n={len(curves)})")
+        if len(curves) > 1:
+            se = ys.std(axis=0, ddof=1) / np.sqrt(len(curves))
+            ax.fill_between(xs, mean - se, mean + se, alpha=0.25)
+    ax.set_xlabel({"env_steps": "env steps", "wall_time_s": "wall-clock minutes", "iteration": "PPO iteration"}[x])
+    ax.set_ylabel(metric.replace("_", " "))
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+    return out
+
+
+def _moving_average(values: np.ndarray, window: int) -> np.ndarray:
+    if window <= 1 or len(values) < window:
+        return values
+    kernel = np.ones(window) / window
+    padded = np.concatenate([np.full(window - 1, values[0]), values])
+    return np.convolve(padded, kernel, mode="valid")

@@ -1,0 +1,293 @@
+"""``mapl collect``, ``mapl label`` and ``mapl labels export``."""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import logging
+import os
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from mapl.errors import ConfigError, MaplError
+from mapl.prefs.buffer import RUN_TRAJECTORY_FILE, TrajectoryBuffer, sample_pairs
+from mapl.prefs.objectives import DEFAULT_OBJECTIVES, builtin_names
+from mapl.prefs.prompts import STRATEGIES
+from mapl.prefs.store import LABEL_COLUMNS, RUN_STORE_FILE, LabelStore
+from mapl.prefs.trajectory import DEFAULT_HORIZON, DEFAULT_STATES
+
+ENV_BASE_URL = "MAPL_LLM_BASE_URL"
+ENV_MODEL = "MAPL_LLM_MODEL"
+
+
+def register(subparsers) -> None:
+    """Add the preference subcommands to the ``mapl`` parser."""
+    _register_collect(subparsers)
+    _register_label(subparsers)
+    labels = subparsers.add_parser("labels", help="inspect a label store")
+    sub = labels.add_subparsers(title="label commands", metavar="COMMAND")
+    export = sub.add_parser("export", help="write a store's labels as CSV or JSON")
+    export.add_argument("--store", required=True, help="label store (labels.sqlite)")
+    export.add_argument("--format", choices=("csv", "json"), default="csv")
+    export.add_argument("--out", default="-", help="output file (default: stdout)")
+    export.add_argument("--objective", help="only this objective's labels")
+    export.set_defaults(func=_export)
+    labels.set_defaults(func=lambda args: labels.print_help() or 2)
+
+
+# --- collect ---------------------------------------------------------------------------------------------
+
+
+def _register_collect(subparsers) -> None:
+    p = subparsers.add_parser(
+        "collect",
+        help="roll out a policy (or random actions) and record trajectories to a file",
+        description="Roll out a policy checkpoint, or random actions, and save the trajectories cut from the "
+        "env's state records (H steps, downsampled to M states) to an .npz trajectory file.",
+    )
+    p.add_argument("--terrain", default="plane", help="terrain name (default: plane)")
+    p.add_argument("--num-envs", type=int, default=64)
+    p.add_argument("--steps", type=int, default=1000, help="env steps to roll out (default: 1000 = 20 s)")
+    p.add_argument("--checkpoint", help="policy checkpoint; without it, random actions")
+    p.add_argument(
+        "--actions",
+        choices=("uniform", "normal"),
+        default="uniform",
+        help="random actions: uniform in [-1, 1] or standard normal (the env scales and clips them)",
+    )
+    p.add_argument("--horizon", type=int, default=DEFAULT_HORIZON, help="steps per trajectory (default: 60)")
+    p.add_argument("--states", type=int, default=DEFAULT_STATES, help="downsampled states (default: 6)")
+    p.add_argument("--capacity", type=int, default=1000, help="most recent trajectories kept (default: 1000)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", required=True, help="trajectory file to write (.npz)")
+    p.set_defaults(func=_collect)
+
+
+def _collect(args) -> int:
+    import torch
+    from tqdm import tqdm
+
+    import mapl
+    from mapl.prefs.trajectory import TrajectoryRecorder
+
+    try:
+        env = mapl.make_vec_env(args.terrain, args.num_envs, seed=args.seed)
+    except ModuleNotFoundError as exc:
+        raise MaplError(f"the simulation environment is not available in this build ({exc})") from None
+    num_actions = int(getattr(env, "num_actions", 12))
+    if args.checkpoint:
+        from mapl.training.checkpoints import load_inference_policy
+
+        policy = load_inference_policy(args.checkpoint, env)
+    else:
+        gen = torch.Generator().manual_seed(args.seed)
+        shape = (env.num_envs, num_actions)
+
+        def policy(obs):
+            if args.actions == "normal":
+                return torch.randn(shape, generator=gen)
+            return torch.rand(shape, generator=gen) * 2.0 - 1.0
+
+    buffer = TrajectoryBuffer(args.capacity)
+    recorder = TrajectoryRecorder(env.num_envs, buffer, horizon=args.horizon, states=args.states)
+    obs = env.get_observations()
+    with torch.inference_mode():
+        for _ in tqdm(range(args.steps), unit="step", disable=None):
+            obs, _, _, _ = env.step(policy(obs))
+            recorder.add(env.state_record)
+    if hasattr(env, "close"):
+        env.close()
+    if len(buffer) < 2:
+        raise MaplError(f"only {len(buffer)} trajectories of {args.horizon} steps recorded: roll out longer")
+    buffer.save(args.out)
+    print(f"{recorder.emitted} trajectories recorded; the {len(buffer)} most recent saved to {args.out}")
+    return 0
+
+
+# --- label -----------------------------------------------------------------------------------------------
+
+
+def _register_label(subparsers) -> None:
+    p = subparsers.add_parser(
+        "label",
+        help="label pairs of trajectories with an LLM or the offline rule teacher",
+        description="Sample pairs from a trajectory file (or a run folder), ask the teacher K times per batch and "
+        "objective, and store the majority labels, vote counts and every reply in a SQLite label store. "
+        "Re-running resumes: answered requests are served from the store.",
+    )
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--trajectories", help="trajectory file from 'mapl collect' (.npz)")
+    src.add_argument("--run", help=f"run folder: reads {RUN_TRAJECTORY_FILE} if present, writes {RUN_STORE_FILE}")
+    p.add_argument("--store", help=f"label store (default: {RUN_STORE_FILE} beside the trajectories)")
+    p.add_argument("--pairs", type=int, default=500, help="pairs to label (default: 500; stored pairs count)")
+    p.add_argument("--seed", type=int, default=0, help="pair sampling seed")
+    p.add_argument(
+        "--objectives",
+        default=",".join(DEFAULT_OBJECTIVES),
+        help=f"comma-separated objectives (built in: {', '.join(builtin_names())})",
+    )
+    p.add_argument("--objective-file", action="append", default=[], help="objective YAML file (repeatable)")
+    p.add_argument("--set", action="append", default=[], metavar="OBJ.PARAM=VALUE", help="override a parameter")
+    p.add_argument("--query", choices=STRATEGIES, default="momq", help="momq (MAPL, default), mosq or sosq")
+    p.add_argument("--teacher", choices=("auto", "rule", "llm"), default="auto",
+                   help=f"auto: llm when --llm-base-url (or {ENV_BASE_URL}) is given, else rule")  # fmt: skip
+    p.add_argument("--votes", type=int, default=3, help="K queries per batch, majority vote (default: 3)")
+    p.add_argument("--batch-size", type=int, default=20, help="pairs per request (default: 20)")
+    p.add_argument("--max-reasks", type=int, default=2, help="follow-ups after an unusable reply (default: 2)")
+    p.add_argument("--relabel", action="store_true", help="re-vote pairs already labeled (cached replies reused)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("-v", "--verbose", action="store_true", help="log every re-ask and failed request")
+    g = p.add_argument_group("LLM teacher (key from MAPL_LLM_API_KEY or OPENAI_API_KEY)")
+    g.add_argument("--llm-base-url", default=os.environ.get(ENV_BASE_URL), help="OpenAI-compatible base URL")
+    g.add_argument("--llm-model", default=os.environ.get(ENV_MODEL, "gpt-5-mini"), help="model (default: gpt-5-mini)")
+    g.add_argument("--llm-timeout", type=float, default=120.0, help="seconds per request (default: 120)")
+    g.add_argument("--llm-concurrency", type=int, default=8, help="requests in flight (default: 8)")
+    g.add_argument("--llm-max-retries", type=int, default=6)
+    g.add_argument("--llm-backoff", type=float, default=1.0, help="first retry delay, doubling (default: 1 s)")
+    g.add_argument("--llm-temperature", type=float, help="sampling temperature (default: the model's)")
+    g.add_argument("--llm-max-completion-tokens", type=int)
+    g.add_argument("--llm-reasoning-effort", help="for reasoning models: minimal, low, medium, high")
+    g.add_argument("--max-requests", type=int, help="budget: HTTP requests in this run")
+    g.add_argument("--max-tokens", type=int, help="budget: prompt + completion tokens in this run")
+    g.add_argument("--price-input", type=float, default=0.25, help="USD per 1M prompt tokens (default: 0.25)")
+    g.add_argument("--price-output", type=float, default=2.0, help="USD per 1M completion tokens (default: 2.00)")
+    r = p.add_argument_group("rule teacher")
+    r.add_argument("--rule-error-rate", action="append", default=[], metavar="NAME=RATE",
+                   help="mistake rate per objective (or overall, or all); defaults from the paper")  # fmt: skip
+    r.add_argument("--rule-sample-flip-rate", type=float, default=0.05, help="independent per-sample mistakes")
+    r.add_argument("--rule-seed", type=int, default=0)
+    p.set_defaults(func=_label)
+
+
+def _key_values(items: list[str], what: str) -> dict[str, float]:
+    out = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        try:
+            out[key.strip()] = float(value)
+        except ValueError:
+            sep = ""
+        if not sep or not key.strip():
+            raise ConfigError(f"{what} {item!r} must look like NAME=NUMBER")
+    return out
+
+
+def _make_teacher(args):
+    kind = args.teacher
+    if kind == "auto":
+        kind = "llm" if args.llm_base_url else "rule"
+    if kind == "rule":
+        from mapl.prefs.rule_teacher import RuleTeacher
+
+        rates = _key_values(args.rule_error_rate, "--rule-error-rate")
+        return RuleTeacher(rates, sample_flip_rate=args.rule_sample_flip_rate, seed=args.rule_seed)
+    from mapl.prefs.llm import LLMConfig, LLMTeacher
+
+    config = LLMConfig(
+        model=args.llm_model,
+        base_url=args.llm_base_url,
+        timeout=args.llm_timeout,
+        max_retries=args.llm_max_retries,
+        backoff_base=args.llm_backoff,
+        concurrency=args.llm_concurrency,
+        temperature=args.llm_temperature,
+        max_completion_tokens=args.llm_max_completion_tokens,
+        reasoning_effort=args.llm_reasoning_effort,
+        max_requests=args.max_requests,
+        max_tokens=args.max_tokens,
+        price_input=args.price_input,
+        price_output=args.price_output,
+    )
+    return LLMTeacher(config)
+
+
+def _open_sources(args) -> tuple[LabelStore, np.ndarray | None]:
+    """The store, with the trajectory file (if any) registered in it; returns the file's trajectory ids."""
+    if args.run:
+        run = Path(args.run)
+        traj_file = run / RUN_TRAJECTORY_FILE
+        traj_file = traj_file if traj_file.exists() else None
+        store_path = Path(args.store) if args.store else run / RUN_STORE_FILE
+    else:
+        traj_file = Path(args.trajectories)
+        store_path = Path(args.store) if args.store else traj_file.with_name(RUN_STORE_FILE)
+    store = LabelStore.open(store_path)
+    if traj_file is None:
+        return store, None
+    batch = TrajectoryBuffer.load(traj_file).all()
+    store.add_trajectories(batch, source=str(traj_file))
+    return store, batch.ids
+
+
+def _pairs(store: LabelStore, ids: np.ndarray | None, wanted: int, seed: int) -> np.ndarray:
+    """The first ``wanted`` stored pairs, sampling (deterministically) as many new ones as are missing."""
+    pair_ids, _, _ = store.pairs()
+    if len(pair_ids) >= wanted:
+        return pair_ids[:wanted]
+    ids = store.trajectory_ids() if ids is None else ids
+    if len(ids) < 2:
+        raise MaplError("need at least 2 trajectories to make pairs")
+    rng = np.random.default_rng([seed, len(pair_ids)])
+    new = sample_pairs(ids, wanted - len(pair_ids), rng)
+    return np.concatenate([pair_ids, store.add_pairs(new[:, 0], new[:, 1])])
+
+
+def _label(args) -> int:
+    from mapl.prefs.labeler import Labeler, LabelSettings
+    from mapl.prefs.objectives import load_objectives
+    from mapl.prefs.prompts import build_queries
+
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(levelname)s %(message)s")
+    names = [n.strip() for n in args.objectives.split(",") if n.strip()]
+    objectives = load_objectives(names, args.objective_file, _key_values(args.set, "--set"))
+    queries = build_queries(args.query, objectives)
+    teacher = _make_teacher(args)
+    settings = LabelSettings(
+        votes=args.votes,
+        batch_size=args.batch_size,
+        max_reasks=args.max_reasks,
+        overwrite=args.relabel,
+        progress=not args.no_progress,
+    )
+    if args.votes < 1 or args.batch_size < 1 or args.max_reasks < 0 or args.pairs < 1:
+        raise ConfigError("--votes, --batch-size and --pairs must be >= 1, --max-reasks >= 0")
+    store, ids = _open_sources(args)
+    with store:
+        pair_ids = _pairs(store, ids, args.pairs, args.seed)
+        where = getattr(teacher, "config", None)
+        target = f"{teacher.model} at {where.base_url or 'the default OpenAI endpoint'}" if where else teacher.model
+        print(f"labeling {len(pair_ids)} pairs x {len(queries)} queries x K={args.votes} with {target} -> {store.path}")
+        summary = Labeler(store, teacher, queries, settings).label(pair_ids)
+    print("\n".join(summary.lines()))
+    if summary.stopped.startswith("auth") or summary.stopped.startswith("not_found"):
+        raise MaplError(summary.stopped)
+    return 1 if summary.stopped or summary.batches_failed else 0
+
+
+# --- export ----------------------------------------------------------------------------------------------
+
+
+def _export(args) -> int:
+    path = Path(args.store)
+    if not path.exists():
+        raise ConfigError(f"label store {path} does not exist")
+    with LabelStore.open(path) as store:
+        rows = store.labels(args.objective)
+    out = sys.stdout if args.out == "-" else open(args.out, "w", newline="")
+    try:
+        if args.format == "json":
+            json.dump(rows, out, indent=1)
+            out.write("\n")
+        else:
+            writer = csv.DictWriter(out, fieldnames=LABEL_COLUMNS)
+            writer.writeheader()
+            writer.writerows(rows)
+    finally:
+        if out is not sys.stdout:
+            out.close()
+    if args.out != "-":
+        print(f"{len(rows)} labels written to {args.out}", file=sys.stderr)
+    return 0

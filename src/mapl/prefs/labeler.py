@@ -1,0 +1,318 @@
+"""Labeling pairs: batches of pairs -> prompts -> K answers each (cached) -> majority vote -> label store.
+
+The same for every teacher. Per (query, batch of pairs) a job asks K samples; each sample's reply is cached the
+moment it arrives, then parsed; an incomplete reply is re-asked (at most ``max_reasks`` times, each re-ask its
+own cached conversation) and the most complete answer is kept. When all K samples of a job are in, the votes
+are written in one transaction. A job with a sample that got no reply at all (the transport gave up) writes
+nothing and is recorded as failed, so that a later run asks just the missing samples. Requests run in a thread
+pool of the teacher's ``concurrency``; only this thread touches the store.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections import Counter, deque
+from collections.abc import Iterator, Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
+from dataclasses import dataclass, field
+
+import numpy as np
+from tqdm import tqdm
+
+from mapl.prefs.parsing import RECOVERED_KINDS, ParseResult, parse_reply
+from mapl.prefs.prompts import PairBatch, Prompt, Query, reask, render
+from mapl.prefs.store import LabelRows, LabelStore
+from mapl.prefs.teacher import FatalTeacherError, Reply, Request, Teacher, TeacherError
+from mapl.prefs.votes import vote
+
+log = logging.getLogger("mapl.prefs")
+
+
+@dataclass(frozen=True)
+class LabelSettings:
+    votes: int = 3  # K answers per batch (the paper studies 1, 3, 5)
+    batch_size: int = 20  # pairs per request
+    max_reasks: int = 2  # follow-ups after an unusable reply, per sample
+    overwrite: bool = False  # re-vote pairs that already have a label (from cached replies where possible)
+    progress: bool = False  # tqdm bar on stderr
+
+
+@dataclass
+class LabelSummary:
+    """What a labeling call did; ``lines()`` renders it for people."""
+
+    batches: int = 0
+    batches_done: int = 0
+    batches_skipped: int = 0  # already labeled before this call
+    batches_failed: int = 0
+    requests: int = 0  # requests answered by the teacher in this call (re-asks included, HTTP retries not)
+    cache_hits: int = 0  # replies served from the store instead
+    reasks: int = 0
+    labels_written: int = 0
+    pairs_without_label: int = 0  # (pair, objective) with no usable vote
+    reply_issues: Counter = field(default_factory=Counter)
+    transport_failures: Counter = field(default_factory=Counter)
+    teacher: dict = field(default_factory=dict)
+    stopped: str = ""
+    seconds: float = 0.0
+
+    def as_dict(self) -> dict:
+        out = dict(self.__dict__)
+        out["reply_issues"], out["transport_failures"] = dict(self.reply_issues), dict(self.transport_failures)
+        return out
+
+    def lines(self) -> list[str]:
+        t = self.teacher
+        out = [
+            f"batches: {self.batches_done} labeled, {self.batches_skipped} already done, "
+            f"{self.batches_failed} failed, of {self.batches}",
+            f"requests: {self.requests} answered, {self.cache_hits} from cache, {self.reasks} re-asks, "
+            f"{int(t.get('http_requests', 0))} HTTP ({int(t.get('retries', 0))} retries)",
+            f"labels written: {self.labels_written}; pair-objectives left without a label: {self.pairs_without_label}",
+        ]
+        if "cost_usd" in t:
+            out.append(
+                f"tokens: {int(t.get('prompt_tokens', 0))} in, {int(t.get('completion_tokens', 0))} out; "
+                f"cost: ${t['cost_usd']:.4f}"
+            )
+        errors = {k[6:]: int(v) for k, v in t.items() if k.startswith("error_") and v}
+        for title, counter in (("reply issues", self.reply_issues), ("gave up", self.transport_failures)):
+            if counter:
+                out.append(f"{title}: " + ", ".join(f"{k} {v}" for k, v in sorted(counter.items())))
+        if errors:
+            out.append("HTTP errors (retried): " + ", ".join(f"{k} {v}" for k, v in sorted(errors.items())))
+        if self.stopped:
+            out.append(f"stopped early: {self.stopped}")
+        out.append(f"time: {self.seconds:.1f} s")
+        return out
+
+
+@dataclass
+class _Job:
+    query: Query
+    batch: PairBatch
+    prompt: Prompt
+    model: str
+    slots: list[_Slot] = field(default_factory=list)
+    closed: bool = False
+
+    @property
+    def finished(self) -> bool:
+        return all(s.state != "open" for s in self.slots)
+
+
+@dataclass
+class _Slot:
+    job: _Job
+    sample: int
+    prompt: Prompt
+    attempt: int = 0
+    best: ParseResult | None = None
+    state: str = "open"  # open -> answered | failed | aborted
+    error: str = ""
+
+
+class Labeler:
+    """Labels pairs of a store with one teacher under some queries; call :meth:`label` as often as needed."""
+
+    def __init__(
+        self, store: LabelStore, teacher: Teacher, queries: Sequence[Query], settings: LabelSettings | None = None
+    ) -> None:
+        self.store, self.teacher, self.queries = store, teacher, list(queries)
+        self.settings = settings or LabelSettings()
+        if self.settings.votes < 1 or self.settings.batch_size < 1 or self.settings.max_reasks < 0:
+            raise ValueError("votes and batch_size must be >= 1, max_reasks >= 0")
+        teacher.check(self.queries)
+
+    def label(self, pair_ids: np.ndarray) -> LabelSummary:
+        """Label the stored pairs ``pair_ids`` for every query; returns what happened.
+
+        Batches are the consecutive runs of ``batch_size`` pairs of ``pair_ids``, so the same call after a crash
+        rebuilds the same prompts and finds their replies in the cache.
+        """
+        started = time.perf_counter()
+        s = LabelSummary()
+        self._summary = s
+        pair_ids = np.asarray(pair_ids, np.int64)
+        size = self.settings.batch_size
+        chunks = [pair_ids[i : i + size] for i in range(0, len(pair_ids), size)]
+        s.batches = len(chunks) * len(self.queries)
+        settings = {**self.settings.__dict__, "queries": [q.name for q in self.queries], "pairs": len(pair_ids)}
+        settings |= getattr(self.teacher, "settings", lambda: {"teacher": self.teacher.name})()
+        self._run_id = self.store.start_run(settings)
+        usage_before = self.teacher.usage()
+        bar = tqdm(total=s.batches, unit="batch", disable=not self.settings.progress, dynamic_ncols=True)
+        self._bar = bar
+        try:
+            self._loop(self._jobs(chunks))
+        finally:
+            bar.close()
+            s.teacher = _delta(self.teacher.usage(), usage_before)
+            s.seconds = time.perf_counter() - started
+            self.store.finish_run(self._run_id, s.as_dict())
+            for line in s.lines():
+                log.info(line)
+        return s
+
+    # --- jobs --------------------------------------------------------------------------------------------
+
+    def _jobs(self, chunks: list[np.ndarray]) -> Iterator[_Job]:
+        for query in self.queries:
+            for chunk in chunks:
+                done = [self.store.labeled(chunk, out, query.strategy, self.teacher.model) for out in query.outputs]
+                if not self.settings.overwrite and all(d.all() for d in done):
+                    self._summary.batches_skipped += 1
+                    self._bar.update()
+                    continue
+                batch = self.store.pair_batch(chunk)
+                prompt = render(query, batch)
+                job = _Job(query, batch, prompt, self.teacher.cache_model(query))
+                job.slots = [_Slot(job, k, prompt) for k in range(self.settings.votes)]
+                yield job
+
+    def _loop(self, jobs: Iterator[_Job]) -> None:
+        ready: deque[_Slot] = deque()
+        in_flight: dict[Future, _Slot] = {}
+        concurrency = max(1, int(self.teacher.concurrency))
+        pool = ThreadPoolExecutor(concurrency, thread_name_prefix="mapl-teacher") if concurrency > 1 else None
+        exhausted = False
+        try:
+            while True:
+                while not exhausted and not self._summary.stopped and len(ready) < 2 * concurrency:
+                    job = next(jobs, None)
+                    if job is None:
+                        exhausted = True
+                        break
+                    ready.extend(slot for slot in job.slots if self._from_cache(slot))
+                    self._maybe_finish(job)
+                if self._summary.stopped:
+                    for slot in ready:
+                        self._close(slot, "aborted")
+                    ready.clear()
+                if not ready and not in_flight:
+                    break
+                if pool is None:
+                    slot = ready.popleft()
+                    self._outcome(slot, self._ask(slot), ready)
+                    continue
+                while ready and len(in_flight) < concurrency:
+                    slot = ready.popleft()
+                    in_flight[pool.submit(self._ask, slot)] = slot
+                done, _ = wait(in_flight, return_when=FIRST_COMPLETED)
+                for future in done:
+                    self._outcome(in_flight.pop(future), future.result(), ready)
+        finally:
+            if pool is not None:
+                pool.shutdown(wait=True, cancel_futures=True)
+
+    # --- one sample --------------------------------------------------------------------------------------
+
+    def _ask(self, slot: _Slot) -> Reply | TeacherError:
+        """Runs in a worker thread: the teacher's answer, or the error that stopped it (never raises)."""
+        request = Request(slot.job.query, slot.job.batch, slot.sample, slot.prompt)
+        try:
+            return self.teacher.ask(request)
+        except TeacherError as exc:
+            return exc
+        except Exception as exc:  # a broken teacher must not kill the run or lose other replies
+            return TeacherError("teacher_crashed", f"{type(exc).__name__}: {exc}")
+
+    def _outcome(self, slot: _Slot, result: Reply | TeacherError, ready: deque[_Slot]) -> None:
+        s = self._summary
+        if isinstance(result, TeacherError):
+            if isinstance(result, FatalTeacherError):
+                s.stopped = s.stopped or f"{result.kind}: {result}"
+                self._close(slot, "aborted")
+            else:
+                s.transport_failures[result.kind] += 1
+                log.warning("request failed (%s): %s", result.kind, result)
+                slot.error = result.kind
+                self._close(slot, "failed")
+            return
+        s.requests += 1
+        self.store.put_reply(slot.job.model, slot.prompt.hash, slot.sample, result)
+        if not self._consume(slot, result.text) and self._from_cache(slot):
+            ready.appendleft(slot)  # finish started jobs first
+
+    def _from_cache(self, slot: _Slot) -> bool:
+        """Replay cached replies for this slot; True when it still needs a request."""
+        while slot.state == "open":
+            cached = self.store.get_reply(slot.job.model, slot.prompt.hash, slot.sample)
+            if cached is None:
+                return True
+            self._summary.cache_hits += 1
+            self._consume(slot, cached.text)
+        return False
+
+    def _consume(self, slot: _Slot, text: str) -> bool:
+        """Parse a reply into the slot; True when the slot is settled, else its prompt is now a re-ask."""
+        query, n = slot.job.query, len(slot.job.batch)
+        result = parse_reply(text, n, query.outputs)
+        for issue in result.issues:
+            self._summary.reply_issues[issue] += 1
+        if slot.best is None or result.found > slot.best.found:
+            slot.best = result
+        if result.complete or slot.attempt >= self.settings.max_reasks:
+            self._close(slot, "answered")
+            return True
+        bad = [i for i in result.issues if i not in RECOVERED_KINDS]
+        log.info("re-asking (%s) for %s", ", ".join(bad) or "incomplete", query.name)
+        slot.attempt += 1
+        self._summary.reasks += 1
+        slot.prompt = reask(slot.prompt, text, result.reason, query, n)
+        return False
+
+    def _close(self, slot: _Slot, state: str) -> None:
+        slot.state = state
+        self._maybe_finish(slot.job)
+
+    # --- one batch ---------------------------------------------------------------------------------------
+
+    def _maybe_finish(self, job: _Job) -> None:
+        if job.closed or not job.finished:
+            return
+        job.closed = True
+        s, states = self._summary, {slot.state for slot in job.slots}
+        if "aborted" in states:
+            return  # stopped early: a later run asks the rest
+        self._bar.update()
+        if "failed" in states:
+            s.batches_failed += 1
+            kinds = ",".join(sorted({slot.error for slot in job.slots if slot.error}))
+            self.store.record_failure(self._run_id, job.query.name, job.prompt.hash, job.batch.pair_ids, kinds)
+            return
+        answers = np.stack([slot.best.values for slot in job.slots], axis=0)  # (K, outputs, n)
+        rows = [self._rows(job, j, vote(answers[:, j])) for j in range(len(job.query.outputs))]
+        s.labels_written += self.store.write_labels(rows, overwrite=self.settings.overwrite)
+        unvoted = np.stack([r.counts.sum(axis=1) == 0 for r in rows])  # (outputs, n)
+        s.pairs_without_label += int(unvoted.sum())
+        if unvoted.any():
+            pairs = job.batch.pair_ids[unvoted.any(axis=0)]
+            self.store.record_failure(self._run_id, job.query.name, job.prompt.hash, pairs, "no_valid_answer")
+        if unvoted.all():
+            s.batches_failed += 1
+        else:
+            s.batches_done += 1
+        self._bar.set_postfix(req=s.requests, cache=s.cache_hits, failed=s.batches_failed, refresh=False)
+
+    def _rows(self, job: _Job, j: int, votes) -> LabelRows:
+        return LabelRows(
+            pair_ids=job.batch.pair_ids,
+            objective=job.query.outputs[j],
+            query=job.query.strategy,
+            model=self.teacher.model,
+            label=votes.label,
+            soft=votes.soft,
+            counts=votes.counts,
+            samples=self.settings.votes,
+            teacher=self.teacher.name,
+            prompt_hash=job.prompt.hash,
+            temperature=self.teacher.temperature,
+            run_id=self._run_id,
+        )
+
+
+def _delta(after: dict[str, float], before: dict[str, float]) -> dict[str, float]:
+    """Teacher counters for this call only (a teacher may serve several calls)."""
+    return {k: v - before.get(k, 0) for k, v in after.items()}

@@ -1,0 +1,202 @@
+"""A loopback OpenAI-compatible chat-completions server that answers from the rule teacher.
+
+For tests, benchmarks and dry runs of the LLM path without a model: it reads the pairs back from the prompt's
+JSON data block, answers them with a :class:`RuleTeacher` (truthful by default) and can be told to misbehave,
+one scripted behaviour per request, to exercise the client's retries and the parser:
+
+``ok``, ``slow:SECONDS``, ``429:RETRY_AFTER``, ``500``, ``503``, ``401``, ``drop`` (close the connection
+without a response), ``fence``, ``prose``, ``trailing_comma``, ``truncate``, ``short``, ``bad_value``,
+``garbage``, ``empty``.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import json
+import socket
+import threading
+import time
+from collections import Counter, deque
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+
+import numpy as np
+
+from mapl.prefs.objectives import load_objectives
+from mapl.prefs.prompts import PairBatch, Query, extract_data
+from mapl.prefs.rule_teacher import RuleTeacher
+
+OK_BEHAVIOURS = ("ok", "fence", "prose", "trailing_comma", "truncate", "short", "bad_value", "garbage", "empty")
+
+
+@functools.lru_cache(maxsize=32)
+def _objectives(names: tuple[str, ...]):
+    return tuple(load_objectives(list(names)))
+
+
+def _batch_from_data(data: dict) -> tuple[Query, PairBatch, np.ndarray]:
+    task = data["task"]
+    objectives = _objectives(tuple(task["objectives"]))
+    pairs = data["pairs"]
+    sides = [
+        {name: np.array([p[side][name] for p in pairs], np.float32) for name in pairs[0][side]}
+        for side in ("trajectory_0", "trajectory_1")
+    ]
+    digests = [hashlib.sha256(json.dumps(p, sort_keys=True).encode()).digest()[:8] for p in pairs]
+    keys = np.frombuffer(b"".join(digests), np.uint64)
+    ids = np.arange(len(pairs))
+    return Query(task["strategy"], objectives), PairBatch(ids, ids, ids, *sides, int(task["steps"])), keys
+
+
+def _mangle(text: str, behaviour: str) -> str:
+    if behaviour == "fence":
+        return f"```json\n{text}\n```"
+    if behaviour == "prose":
+        return f"Here is my analysis of the pairs.\n{text}\nI hope this helps."
+    if behaviour == "trailing_comma":
+        return text[:-1] + ",]" if text.endswith("]") else text
+    if behaviour == "truncate":
+        return text[: max(1, len(text) // 2)]
+    if behaviour == "short":
+        values = json.loads(text)
+        return json.dumps(values[:-1] if isinstance(values, list) else values)
+    if behaviour == "bad_value":
+        return text.replace("0", "7", 1) if "0" in text else text.replace("1", "7", 1)
+    if behaviour == "garbage":
+        return "I cannot compare these trajectories without more context."
+    if behaviour == "empty":
+        return ""
+    return text
+
+
+class LoopbackLLM:
+    """Start with ``with LoopbackLLM() as server:``; point a client at ``server.base_url``."""
+
+    def __init__(self, teacher: RuleTeacher | None = None, delay: float = 0.0) -> None:
+        self.teacher = teacher or RuleTeacher(error_rates={"all": 0.0}, sample_flip_rate=0.0)
+        self.delay = delay  # seconds before every answer
+        self.counts: Counter[str] = Counter()
+        self.answered: Counter[str] = Counter()  # X-Mapl-Request key -> 200 responses written
+        self._script: deque[str] = deque()
+        self._lock = threading.Lock()
+        self._httpd: ThreadingHTTPServer | None = None
+
+    # --- control -----------------------------------------------------------------------------------------
+
+    @property
+    def base_url(self) -> str:
+        assert self._httpd is not None, "start the server first"
+        host, port = self._httpd.server_address[:2]
+        return f"http://{host}:{port}/v1"
+
+    def script(self, *behaviours: str) -> None:
+        """Behaviours for the next requests, in order; afterwards requests are answered normally."""
+        with self._lock:
+            self._script.extend(behaviours)
+
+    def start(self) -> LoopbackLLM:
+        handler = type("Handler", (_Handler,), {"owner": self})
+        self._httpd = ThreadingHTTPServer(("127.0.0.1", 0), handler)
+        self._httpd.daemon_threads = True
+        threading.Thread(target=self._httpd.serve_forever, name="loopback-llm", daemon=True).start()
+        return self
+
+    def stop(self) -> None:
+        if self._httpd is not None:
+            self._httpd.shutdown()
+            self._httpd.server_close()
+            self._httpd = None
+
+    def __enter__(self) -> LoopbackLLM:
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+    def _next(self) -> str:
+        with self._lock:
+            self.counts["requests"] += 1
+            return self._script.popleft() if self._script else "ok"
+
+    def _count(self, key: str, answered: str | None = None) -> None:
+        with self._lock:
+            self.counts[key] += 1
+            if answered is not None:
+                self.answered[answered] += 1
+
+    # --- answers -----------------------------------------------------------------------------------------
+
+    def answer(self, body: dict, sample: int) -> str:
+        """The rule teacher's reply text for a chat-completions request body."""
+        query, batch, keys = _batch_from_data(extract_data(body["messages"]))
+        answers = self.teacher.decide(query, batch, sample, keys=keys)
+        as_lists = {k: [int(v) if v >= 0 else None for v in a] for k, a in answers.items()}
+        payload = as_lists if query.strategy == "mosq" else next(iter(as_lists.values()))
+        return json.dumps(payload)
+
+
+class _Handler(BaseHTTPRequestHandler):
+    protocol_version = "HTTP/1.1"
+    owner: LoopbackLLM
+
+    def log_message(self, format, *args) -> None:  # quiet
+        return
+
+    def _send(self, status: int, payload: dict, headers: dict[str, str] | None = None) -> bool:
+        data = json.dumps(payload).encode()
+        try:
+            self.send_response(status)
+            self.send_header("Content-Type", "application/json")
+            self.send_header("Content-Length", str(len(data)))
+            for k, v in (headers or {}).items():
+                self.send_header(k, v)
+            self.end_headers()
+            self.wfile.write(data)
+            self.wfile.flush()
+            return True
+        except OSError:  # the client gave up (timeout) and closed the socket
+            return False
+
+    def _error(self, status: int, message: str, headers: dict[str, str] | None = None) -> None:
+        self._send(status, {"error": {"message": message, "type": "loopback", "code": status}}, headers)
+
+    def do_POST(self) -> None:
+        server = self.owner
+        body = json.loads(self.rfile.read(int(self.headers.get("Content-Length", 0))) or b"{}")
+        if not self.path.rstrip("/").endswith("/chat/completions"):
+            self._error(404, f"no route {self.path}")
+            return
+        behaviour = server._next()
+        name, _, arg = behaviour.partition(":")
+        key = self.headers.get("X-Mapl-Request", "")
+        sample = int(key.rpartition(":")[2]) if key.rpartition(":")[2].isdigit() else 0
+        if name == "drop":
+            server._count("dropped")
+            self.close_connection = True
+            self.connection.shutdown(socket.SHUT_RDWR)
+            return
+        if name in ("429", "500", "503", "401"):
+            server._count(f"status_{name}")
+            headers = {"Retry-After": arg} if arg else None
+            self._error(int(name), f"loopback says {name}", headers)
+            return
+        time.sleep(float(arg) if name == "slow" else server.delay)
+        text = server.answer(body, sample)
+        text = _mangle(text, name if name in OK_BEHAVIOURS else "ok")
+        prompt_chars = sum(len(m.get("content") or "") for m in body.get("messages", []))
+        payload = {
+            "id": f"chatcmpl-loopback-{server.counts['requests']}",
+            "object": "chat.completion",
+            "created": int(time.time()),
+            "model": body.get("model", "loopback"),
+            "choices": [
+                {"index": 0, "message": {"role": "assistant", "content": text}, "finish_reason": "stop"}
+            ],
+            "usage": {
+                "prompt_tokens": prompt_chars // 4,
+                "completion_tokens": max(1, len(text) // 4),
+                "total_tokens": prompt_chars // 4 + max(1, len(text) // 4),
+            },
+        }
+        if self._send(200, payload):  # a slow reply may have come after the client gave up: not "answered"
+            server._count("answered_slow" if name == "slow" else "answered", None if name == "slow" else key)

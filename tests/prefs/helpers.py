@@ -1,0 +1,50 @@
+"""Synthetic trajectories and small builders shared by the preference tests."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from mapl.prefs.features import FEATURES
+from mapl.prefs.prompts import PairBatch
+from mapl.prefs.trajectory import META_FIELDS, TrajectoryBatch
+
+STATES, HORIZON = 6, 60
+
+
+def features(n: int, seed: int = 0) -> dict[str, np.ndarray]:
+    """Plausible features of n walking trajectories (integral features hold counts / flags)."""
+    rng = np.random.default_rng(seed)
+    out = {}
+    for name, f in FEATURES.items():
+        shape = (n, STATES, f.width)
+        if name == "foot_contacts":
+            out[name] = rng.integers(0, 2, shape).astype(np.float32)
+        elif f.integral:
+            out[name] = rng.poisson(0.3, shape).astype(np.float32)
+        elif name == "base_height":
+            out[name] = (0.34 + 0.03 * rng.normal(size=shape)).astype(np.float32)
+        elif name == "action_change":
+            out[name] = (10 * rng.uniform(0.5, 2.0, shape)).astype(np.float32)
+        else:
+            out[name] = (0.3 * rng.normal(size=shape)).astype(np.float32)
+    return out
+
+
+def batch(n: int, seed: int = 0, first_id: int = 0) -> TrajectoryBatch:
+    meta = {k: np.zeros(n, d) for k, d in META_FIELDS.items()}
+    return TrajectoryBatch(np.arange(first_id, first_id + n, dtype=np.int64), features(n, seed), meta, HORIZON)
+
+
+def pair_batch(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> PairBatch:
+    n = len(next(iter(a.values())))
+    ids = np.arange(n, dtype=np.int64)
+    return PairBatch(ids, ids, ids + n, a, b, HORIZON)
+
+
+def filled_store(store, n_traj: int = 60, n_pairs: int = 40, seed: int = 0) -> np.ndarray:
+    """Put synthetic trajectories and random pairs in ``store``; returns the pair ids."""
+    store.add_trajectories(batch(n_traj, seed), source="synthetic")
+    rng = np.random.default_rng(seed)
+    a = rng.integers(0, n_traj // 2, n_pairs)
+    b = rng.integers(n_traj // 2, n_traj, n_pairs)
+    return store.add_pairs(a, b)

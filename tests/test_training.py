@@ -1,0 +1,93 @@
+"""``mapl train`` end to end: run folder, checkpoints, --resume numbering, eval, bad input."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import pytest
+import torch
+
+from mapl.cli import main
+
+SMALL = [
+    "--num-envs", "32", "--seed", "1", "--no-progress",
+    "--set", "train.num_steps_per_env=8", "--set", "train.actor.hidden_dims=[32,32]",
+    "--set", "train.critic.hidden_dims=[32,32]", "--set", "env.physics.num_threads=1",
+]
+
+
+def iterations_logged(run):
+    with (run / "metrics.csv").open() as fh:
+        return [int(r["iteration"]) for r in csv.DictReader(fh)]
+
+
+def test_train_writes_checkpoint_and_resume_continues(tmp_path, capsys):
+    run = tmp_path / "run"
+    assert main(["train", "--method", "expert", "--terrain", "plane", "--iterations", "2", "--out", str(run), *SMALL]) == 0
+    out = capsys.readouterr().out
+    assert "lin_vel_tracking" in out and str(run) in out
+    assert (run / "config.yaml").is_file() and (run / "checkpoints" / "latest.pt").is_file()
+    assert list(run.glob("events.out.tfevents*"))
+    ckpt = torch.load(run / "checkpoints" / "latest.pt", weights_only=True)
+    assert ckpt["iter"] == 1
+    assert iterations_logged(run) == [0, 1]
+
+    assert main(["train", "--resume", "--iterations", "2", "--out", str(run), "--no-progress"]) == 0
+    assert iterations_logged(run) == [0, 1, 2, 3]  # continues at 2, nothing repeated
+    assert torch.load(run / "checkpoints" / "latest.pt", weights_only=True)["iter"] == 3
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["iterations"] == 4 and summary["env_steps"] == 4 * 8 * 32
+
+    # a finished run is not silently overwritten
+    assert main(["train", "--iterations", "1", "--out", str(run), *SMALL]) == 2
+    assert "--resume" in capsys.readouterr().err
+
+    assert main(["eval", str(run), "--num-envs", "4", "--steps", "20", "--commands", "0.5"]) == 0
+    result = json.loads((run / "eval.json").read_text())
+    assert 0.0 <= result["tracking"]["lin_vel_tracking"] <= 1.0
+    assert result["velocity_error"][0]["command"] == 0.5
+
+
+def test_train_on_uneven_terrain_logs_curriculum(tmp_path):
+    run = tmp_path / "stairs"
+    args = ["train", "--terrain", "stairs", "--iterations", "1", "--out", str(run), *SMALL,
+            "--set", "env.terrain_grid.num_cols=2", "--set", "env.terrain_grid.border_size=5"]
+    assert main(args) == 0
+    summary = json.loads((run / "summary.json").read_text())
+    assert 0.0 <= summary["lin_vel_tracking_weighted"] <= summary["lin_vel_tracking"] <= 1.0
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["train", "--terrain", "lava"], "invalid choice"),
+        (["train", "--set", "env.nosie.enabled=false", "--iterations", "0"], "unknown config key"),
+        (["train", "--set", "oops", "--iterations", "0"], "bad --set"),
+        (["train", "--device", "cuda:7", "--iterations", "0"], "CUDA is not available"),
+        (["eval", "/nonexistent/run"], "not found"),
+    ],
+)
+def test_bad_input_gives_one_clear_line(argv, message, tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(SystemExit) if "invalid choice" in message else _nullcontext():
+        code = main(argv)
+        assert code == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err
+
+
+def test_foreign_checkpoint_is_rejected(tmp_path, capsys):
+    run = tmp_path / "run"
+    main(["train", "--iterations", "1", "--out", str(run), *SMALL])
+    (run / "checkpoints" / "latest.pt").write_bytes(b"not a checkpoint")
+    assert main(["eval", str(run), "--num-envs", "2", "--steps", "20"]) == 2
+    assert "not a loadable" in capsys.readouterr().err
+
+
+class _nullcontext:
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
