@@ -20,7 +20,7 @@ def test_arithmetic_functions_and_subscripts():
     want = -np.mean(np.sum((e["v"] - e["c"][..., :2]) ** 2, axis=-1), axis=1) / 2
     np.testing.assert_allclose(got, want)
     got = Expression("max(abs(h[:, 0] - 0.34)) + min(c[:, 2]) + sum(clip(v, -1, 1))", NAMES)(e)
-    want = (np.abs(e["h"][..., 0] - 0.34).max(1) + e["c"][..., 2].min(1) + np.clip(e["v"], -1, 1).sum((1, 2)))
+    want = np.abs(e["h"][..., 0] - 0.34).max(1) + e["c"][..., 2].min(1) + np.clip(e["v"], -1, 1).sum((1, 2))
     np.testing.assert_allclose(got, want)
 
 

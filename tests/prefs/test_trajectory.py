@@ -42,7 +42,8 @@ def test_windows_are_consecutive_and_never_span_a_reset():
     env0 = got.take(np.flatnonzero(env == 0))
     ranges = sorted((int(s[0]), int(s[-1])) for s in env0.steps["base_height"])
     assert ranges == [(0, 11), (12, 23), (13, 24), (31, 42)]
-    terminal = {(int(s[0]), int(s[-1])): int(m) for s, m in zip(env0.steps["base_height"], env0.meta["terminal"])}
+    windows = zip(env0.steps["base_height"], env0.meta["terminal"], strict=True)
+    terminal = {(int(s[0]), int(s[-1])): int(m) for s, m in windows}
     assert terminal[(13, 24)] == 1 and terminal[(0, 11)] == 0
     # no window crosses a done: the only done row allowed is the last one
     assert rec.emitted == len(buf)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import argparse
 import csv
 import json
 import logging
@@ -14,13 +13,16 @@ import numpy as np
 
 from mapl.errors import ConfigError, MaplError
 from mapl.prefs.buffer import RUN_TRAJECTORY_FILE, TrajectoryBuffer, sample_pairs
+from mapl.prefs.llm import LLMConfig
 from mapl.prefs.objectives import DEFAULT_OBJECTIVES, builtin_names
 from mapl.prefs.prompts import STRATEGIES
+from mapl.prefs.rule_teacher import DEFAULT_SAMPLE_FLIP_RATE
 from mapl.prefs.store import LABEL_COLUMNS, RUN_STORE_FILE, LabelStore
 from mapl.prefs.trajectory import DEFAULT_HORIZON, DEFAULT_STATES
 
 ENV_BASE_URL = "MAPL_LLM_BASE_URL"
 ENV_MODEL = "MAPL_LLM_MODEL"
+D = LLMConfig()  # defaults shown by --help
 
 
 def register(subparsers) -> None:
@@ -142,22 +144,23 @@ def _register_label(subparsers) -> None:
     p.add_argument("-v", "--verbose", action="store_true", help="log every re-ask and failed request")
     g = p.add_argument_group("LLM teacher (key from MAPL_LLM_API_KEY or OPENAI_API_KEY)")
     g.add_argument("--llm-base-url", default=os.environ.get(ENV_BASE_URL), help="OpenAI-compatible base URL")
-    g.add_argument("--llm-model", default=os.environ.get(ENV_MODEL, "gpt-5-mini"), help="model (default: gpt-5-mini)")
-    g.add_argument("--llm-timeout", type=float, default=120.0, help="seconds per request (default: 120)")
-    g.add_argument("--llm-concurrency", type=int, default=8, help="requests in flight (default: 8)")
-    g.add_argument("--llm-max-retries", type=int, default=6)
-    g.add_argument("--llm-backoff", type=float, default=1.0, help="first retry delay, doubling (default: 1 s)")
+    g.add_argument("--llm-model", default=os.environ.get(ENV_MODEL, D.model), help=f"model (default: {D.model})")
+    g.add_argument("--llm-timeout", type=float, default=D.timeout, help=f"seconds per request (default: {D.timeout:g})")
+    g.add_argument("--llm-concurrency", type=int, default=D.concurrency, help=f"in flight (default: {D.concurrency})")
+    g.add_argument("--llm-max-retries", type=int, default=D.max_retries, help=f"(default: {D.max_retries})")
+    g.add_argument("--llm-backoff", type=float, default=D.backoff_base, help="first retry delay in s, doubling")
     g.add_argument("--llm-temperature", type=float, help="sampling temperature (default: the model's)")
     g.add_argument("--llm-max-completion-tokens", type=int)
     g.add_argument("--llm-reasoning-effort", help="for reasoning models: minimal, low, medium, high")
     g.add_argument("--max-requests", type=int, help="budget: HTTP requests in this run")
     g.add_argument("--max-tokens", type=int, help="budget: prompt + completion tokens in this run")
-    g.add_argument("--price-input", type=float, default=0.25, help="USD per 1M prompt tokens (default: 0.25)")
-    g.add_argument("--price-output", type=float, default=2.0, help="USD per 1M completion tokens (default: 2.00)")
+    g.add_argument("--price-input", type=float, default=D.price_input, help="USD per 1M prompt tokens")
+    g.add_argument("--price-output", type=float, default=D.price_output, help="USD per 1M completion tokens")
     r = p.add_argument_group("rule teacher")
     r.add_argument("--rule-error-rate", action="append", default=[], metavar="NAME=RATE",
                    help="mistake rate per objective (or overall, or all); defaults from the paper")  # fmt: skip
-    r.add_argument("--rule-sample-flip-rate", type=float, default=0.05, help="independent per-sample mistakes")
+    r.add_argument("--rule-sample-flip-rate", type=float, default=DEFAULT_SAMPLE_FLIP_RATE,
+                   help="independent per-sample mistakes (default: %(default)s)")  # fmt: skip
     r.add_argument("--rule-seed", type=int, default=0)
     p.set_defaults(func=_label)
 
@@ -175,6 +178,24 @@ def _key_values(items: list[str], what: str) -> dict[str, float]:
     return out
 
 
+# argparse dest -> LLMConfig field
+_LLM_FLAGS = {
+    "llm_model": "model",
+    "llm_base_url": "base_url",
+    "llm_timeout": "timeout",
+    "llm_max_retries": "max_retries",
+    "llm_backoff": "backoff_base",
+    "llm_concurrency": "concurrency",
+    "llm_temperature": "temperature",
+    "llm_max_completion_tokens": "max_completion_tokens",
+    "llm_reasoning_effort": "reasoning_effort",
+    "max_requests": "max_requests",
+    "max_tokens": "max_tokens",
+    "price_input": "price_input",
+    "price_output": "price_output",
+}
+
+
 def _make_teacher(args):
     kind = args.teacher
     if kind == "auto":
@@ -184,24 +205,9 @@ def _make_teacher(args):
 
         rates = _key_values(args.rule_error_rate, "--rule-error-rate")
         return RuleTeacher(rates, sample_flip_rate=args.rule_sample_flip_rate, seed=args.rule_seed)
-    from mapl.prefs.llm import LLMConfig, LLMTeacher
+    from mapl.prefs.llm import LLMTeacher
 
-    config = LLMConfig(
-        model=args.llm_model,
-        base_url=args.llm_base_url,
-        timeout=args.llm_timeout,
-        max_retries=args.llm_max_retries,
-        backoff_base=args.llm_backoff,
-        concurrency=args.llm_concurrency,
-        temperature=args.llm_temperature,
-        max_completion_tokens=args.llm_max_completion_tokens,
-        reasoning_effort=args.llm_reasoning_effort,
-        max_requests=args.max_requests,
-        max_tokens=args.max_tokens,
-        price_input=args.price_input,
-        price_output=args.price_output,
-    )
-    return LLMTeacher(config)
+    return LLMTeacher(LLMConfig(**{field: getattr(args, flag) for flag, field in _LLM_FLAGS.items()}))
 
 
 def _open_sources(args) -> tuple[LabelStore, np.ndarray | None]:
@@ -211,6 +217,8 @@ def _open_sources(args) -> tuple[LabelStore, np.ndarray | None]:
         traj_file = run / RUN_TRAJECTORY_FILE
         traj_file = traj_file if traj_file.exists() else None
         store_path = Path(args.store) if args.store else run / RUN_STORE_FILE
+        if traj_file is None and not store_path.exists():
+            raise MaplError(f"{run} holds neither {RUN_TRAJECTORY_FILE} nor {RUN_STORE_FILE}")
     else:
         traj_file = Path(args.trajectories)
         store_path = Path(args.store) if args.store else traj_file.with_name(RUN_STORE_FILE)
@@ -285,6 +293,9 @@ def _export(args) -> int:
             writer = csv.DictWriter(out, fieldnames=LABEL_COLUMNS)
             writer.writeheader()
             writer.writerows(rows)
+    except BrokenPipeError:  # e.g. piped into head
+        sys.stderr.close()
+        return 0
     finally:
         if out is not sys.stdout:
             out.close()

@@ -127,9 +127,7 @@ class Expression:
         if isinstance(node, ast.Name):
             if node.id not in self.names:
                 known = ", ".join(sorted(self.names))
-                raise ConfigError(
-                    f"{self.where}: unknown name {node.id!r} in {self.source!r} (known: {known})"
-                )
+                raise ConfigError(f"{self.where}: unknown name {node.id!r} in {self.source!r} (known: {known})")
             name = node.id
             return lambda env: env[name]
         if isinstance(node, ast.BinOp) and type(node.op) in _BINARY:

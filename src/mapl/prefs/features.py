@@ -44,20 +44,12 @@ FEATURES: dict[str, Feature] = {
     for f in (
         Feature("lin_vel_xy", _vec("base_lin_vel", 0, 1), "sample", "m/s", "base linear velocity x, y"),
         Feature("lin_vel_z", _vec("base_lin_vel", 2), "sample", "m/s", "base vertical velocity"),
-        Feature(
-            "roll_pitch_rate", _vec("base_ang_vel", 0, 1), "sample", "rad/s", "base roll and pitch rates"
-        ),
+        Feature("roll_pitch_rate", _vec("base_ang_vel", 0, 1), "sample", "rad/s", "base roll and pitch rates"),
         Feature("yaw_rate", _vec("base_ang_vel", 2), "sample", "rad/s", "base yaw rate"),
-        Feature(
-            "commands", _vec("commands", 0, 1, 2), "sample", "m/s, m/s, rad/s", "commanded vx, vy, yaw rate"
-        ),
-        Feature(
-            "foot_contacts", _vec("foot_contacts", 0, 1, 2, 3), "sample", "0/1", "contacts FL, FR, RL, RR"
-        ),
+        Feature("commands", _vec("commands", 0, 1, 2), "sample", "m/s, m/s, rad/s", "commanded vx, vy, yaw rate"),
+        Feature("foot_contacts", _vec("foot_contacts", 0, 1, 2, 3), "sample", "0/1", "contacts FL, FR, RL, RR"),
         Feature("base_height", (("base_height", None),), "sample", "m", "base height above the terrain"),
-        Feature(
-            "roll_pitch", (("roll", None), ("pitch", None)), "sample", "rad", "base roll and pitch angles"
-        ),
+        Feature("roll_pitch", (("roll", None), ("pitch", None)), "sample", "rad", "base roll and pitch angles"),
         Feature("action_change", (("action_change", None),), "sum", "unitless", "summed |a_t - a_{t-1}|"),
         Feature("stumble", (("stumble", None),), "sum", "count", "stumbling steps"),
         Feature("collision", (("collision", None),), "sum", "count", "steps with thigh/calf contact"),

@@ -67,8 +67,10 @@ class LabelSummary:
         out = [
             f"batches: {self.batches_done} labeled, {self.batches_skipped} already done, "
             f"{self.batches_failed} failed, of {self.batches}",
-            f"requests: {self.requests} answered, {self.cache_hits} from cache, {self.reasks} re-asks, "
-            f"{int(t.get('http_requests', 0))} HTTP ({int(t.get('retries', 0))} retries)",
+            f"requests: {self.requests} answered, {self.cache_hits} from cache, {self.reasks} re-asks"
+            + (
+                f", {int(t['http_requests'])} HTTP ({int(t.get('retries', 0))} retries)" if "http_requests" in t else ""
+            ),
             f"labels written: {self.labels_written}; pair-objectives left without a label: {self.pairs_without_label}",
         ]
         if "cost_usd" in t:

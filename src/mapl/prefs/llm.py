@@ -119,9 +119,12 @@ class LLMTeacher:
     def cache_model(self, query: Query) -> str:
         """Model name plus the sampling settings that change answers (not the URL: a moved server keeps its cache)."""
         c = self.config
-        extras = [f"{k}={v}" for k, v in (("temperature", c.temperature), ("reasoning_effort", c.reasoning_effort),
-                                           ("max_completion_tokens", c.max_completion_tokens)) if v is not None]  # fmt: skip
-        return " ".join([c.model, *extras])
+        settings = {
+            "temperature": c.temperature,
+            "reasoning_effort": c.reasoning_effort,
+            "max_completion_tokens": c.max_completion_tokens,
+        }
+        return " ".join([c.model, *(f"{k}={v}" for k, v in settings.items() if v is not None)])
 
     def check(self, queries: Sequence[Query]) -> None:
         return None

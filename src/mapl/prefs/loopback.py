@@ -98,7 +98,7 @@ class LoopbackLLM:
         handler = type("Handler", (_Handler,), {"owner": self})
         self._httpd = ThreadingHTTPServer(("127.0.0.1", 0), handler)
         self._httpd.daemon_threads = True
-        threading.Thread(target=self._httpd.serve_forever, name="loopback-llm", daemon=True).start()
+        threading.Thread(target=self._httpd.serve_forever, args=(0.02,), name="loopback-llm", daemon=True).start()
         return self
 
     def stop(self) -> None:
@@ -189,9 +189,7 @@ class _Handler(BaseHTTPRequestHandler):
             "object": "chat.completion",
             "created": int(time.time()),
             "model": body.get("model", "loopback"),
-            "choices": [
-                {"index": 0, "message": {"role": "assistant", "content": text}, "finish_reason": "stop"}
-            ],
+            "choices": [{"index": 0, "message": {"role": "assistant", "content": text}, "finish_reason": "stop"}],
             "usage": {
                 "prompt_tokens": prompt_chars // 4,
                 "completion_tokens": max(1, len(text) // 4),

@@ -316,9 +316,8 @@ class _Checker:
         prefix = f"{ctx}: " if ctx else ""
         extra = set(raw) - allowed
         if extra:
-            raise ConfigError(
-                f"{self.where}: {prefix}unknown key {sorted(map(str, extra))[0]!r} (allowed: {', '.join(sorted(allowed))})"
-            )
+            first, allowed_list = sorted(map(str, extra))[0], ", ".join(sorted(allowed))
+            raise ConfigError(f"{self.where}: {prefix}unknown key {first!r} (allowed: {allowed_list})")
         missing = required - set(raw)
         if missing:
             raise ConfigError(f"{self.where}: {prefix}missing key {sorted(missing)[0]!r}")
@@ -348,5 +347,6 @@ class _Checker:
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise ConfigError(f"{self.where}: {ctx}.{key} must be a number, got {value!r}")
         if (lo is not None and value < lo) or (hi is not None and value > hi):
-            raise ConfigError(f"{self.where}: {ctx}.{key} = {value} is outside [{lo}, {hi if hi is not None else 'inf'}]")
+            top = "inf" if hi is None else hi
+            raise ConfigError(f"{self.where}: {ctx}.{key} = {value} is outside [{lo}, {top}]")
         return float(value)

@@ -222,7 +222,7 @@ def render_user(query: Query, batch: PairBatch) -> str:
         expect = f"a JSON array of {n} values"
     data = json.dumps(render_data(query, batch), separators=(",", ":"))
     return (
-        f"Here are {n} pairs of trajectories. In the JSON below, \"pairs\" lists them in order; each pair holds "
+        f'Here are {n} pairs of trajectories. In the JSON below, "pairs" lists them in order; each pair holds '
         "trajectory_0 and trajectory_1, each mapping a field name to its array.\n\n"
         f"```json\n{data}\n```\n\nAnswer with {expect} (each 0, 1 or 2), one value per pair in order."
     )
@@ -246,7 +246,7 @@ def reask(prompt: Prompt, reply: str, reason: str, query: Query, pairs: int) -> 
         expect = f"a JSON array of exactly {pairs} values"
     messages = (
         *prompt.messages,
-        {"role": "assistant", "content": reply},
+        {"role": "assistant", "content": reply if reply.strip() else "(no answer)"},
         {
             "role": "user",
             "content": f"Your reply could not be used ({reason}). Reply again with ONLY {expect}, each 0, 1 or 2, "
