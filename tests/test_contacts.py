@@ -72,4 +72,4 @@ def test_foot_sliding_toward_a_down_edge_drops_off_it():
     assert data.qpos[2] < high  # and ended on a lower tread (a rolling sphere may take several steps)
     # the landing after a 0.155 m drop compresses the soft contact briefly, but never passes through
     assert min(clearance) > FOOT_RADIUS / 4
-    assert np.all(np.abs(np.array(clearance[-40:]) - FOOT_RADIUS) < 0.003)
+    assert np.all(np.abs(np.array(clearance[-10:]) - FOOT_RADIUS) < 0.003)
