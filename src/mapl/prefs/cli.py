@@ -146,16 +146,24 @@ def _register_label(subparsers) -> None:
     g.add_argument("--llm-base-url", default=os.environ.get(ENV_BASE_URL), help="OpenAI-compatible base URL")
     g.add_argument("--llm-model", default=os.environ.get(ENV_MODEL, D.model), help=f"model (default: {D.model})")
     g.add_argument("--llm-timeout", type=float, default=D.timeout, help=f"seconds per request (default: {D.timeout:g})")
-    g.add_argument("--llm-concurrency", type=int, default=D.concurrency, help=f"in flight (default: {D.concurrency})")
-    g.add_argument("--llm-max-retries", type=int, default=D.max_retries, help=f"(default: {D.max_retries})")
+    g.add_argument(
+        "--llm-concurrency", type=int, default=D.concurrency, help=f"requests in flight (default: {D.concurrency})"
+    )
+    g.add_argument(
+        "--llm-max-retries", type=int, default=D.max_retries, help=f"retries per request (default: {D.max_retries})"
+    )
     g.add_argument("--llm-backoff", type=float, default=D.backoff_base, help="first retry delay in s, doubling")
     g.add_argument("--llm-temperature", type=float, help="sampling temperature (default: the model's)")
     g.add_argument("--llm-max-completion-tokens", type=int)
     g.add_argument("--llm-reasoning-effort", help="for reasoning models: minimal, low, medium, high")
     g.add_argument("--max-requests", type=int, help="budget: HTTP requests in this run")
     g.add_argument("--max-tokens", type=int, help="budget: prompt + completion tokens in this run")
-    g.add_argument("--price-input", type=float, default=D.price_input, help="USD per 1M prompt tokens")
-    g.add_argument("--price-output", type=float, default=D.price_output, help="USD per 1M completion tokens")
+    g.add_argument(
+        "--price-input", type=float, default=D.price_input, help="USD per 1M prompt tokens (default: %(default)s)"
+    )
+    g.add_argument(
+        "--price-output", type=float, default=D.price_output, help="USD per 1M completion tokens (default: %(default)s)"
+    )
     r = p.add_argument_group("rule teacher")
     r.add_argument("--rule-error-rate", action="append", default=[], metavar="NAME=RATE",
                    help="mistake rate per objective (or overall, or all); defaults from the paper")  # fmt: skip

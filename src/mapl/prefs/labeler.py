@@ -178,7 +178,7 @@ class Labeler:
         in_flight: dict[Future, _Slot] = {}
         concurrency = max(1, int(self.teacher.concurrency))
         pool = ThreadPoolExecutor(concurrency, thread_name_prefix="mapl-teacher") if concurrency > 1 else None
-        exhausted = False
+        exhausted, interrupted = False, False
         try:
             while True:
                 while not exhausted and not self._summary.stopped and len(ready) < 2 * concurrency:
@@ -204,9 +204,12 @@ class Labeler:
                 done, _ = wait(in_flight, return_when=FIRST_COMPLETED)
                 for future in done:
                     self._outcome(in_flight.pop(future), future.result(), ready)
+        except BaseException:
+            interrupted = True  # e.g. Ctrl-C: do not wait for requests in flight
+            raise
         finally:
             if pool is not None:
-                pool.shutdown(wait=True, cancel_futures=True)
+                pool.shutdown(wait=not interrupted, cancel_futures=True)
 
     # --- one sample --------------------------------------------------------------------------------------
 

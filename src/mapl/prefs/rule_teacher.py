@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import zlib
+from collections import deque
 from collections.abc import Mapping, Sequence
 
 import numpy as np
@@ -81,6 +82,7 @@ class RuleTeacher:
         self.sample_flip_rate = sample_flip_rate
         self.seed = seed
         self.requests = 0
+        self._recent: deque = deque(maxlen=16)  # (query, batch, truths): the K samples of a batch share them
 
     # --- numbers -----------------------------------------------------------------------------------------
 
@@ -114,6 +116,22 @@ class RuleTeacher:
         """Answers (n,) int8 in {0, 1, 2} (-1 where a score is undefined) for each output of ``query``."""
         if keys is None:
             keys = pair_keys(batch.traj_a, batch.traj_b)
+        truths = next((t for q, b, t in self._recent if q is query and b is batch), None)
+        if truths is None:
+            truths = self._truths(query, batch)
+            self._recent.append((query, batch, truths))
+        out = {}
+        for name, (answers, rate) in truths.items():
+            salt = zlib.crc32(name.encode()) ^ (self.seed << 32)
+            persistent = _uniform(keys, salt) < rate
+            side = (_uniform(keys, salt, 7) < 0.5).astype(np.int8)
+            answers = _flip(answers, persistent, side)
+            noisy = _uniform(keys, salt, 1000 + sample) < self.sample_flip_rate
+            out[name] = _flip(answers, noisy, 1 - side)
+        return out
+
+    def _truths(self, query: Query, batch: PairBatch) -> dict[str, tuple[np.ndarray, float]]:
+        """Per output: the rules' answers before any mistake, and the mistake rate."""
         truths: dict[str, tuple[np.ndarray, float]] = {}
         if query.strategy == "sosq":
             sa = sum(o.rule.overall_weight * self.score(o, batch.a, batch.horizon) for o in query.objectives)
@@ -125,15 +143,7 @@ class RuleTeacher:
                 if query.strategy == "mosq" and obj.rule and obj.rule.mosq_error_rate is not None:
                     rate = obj.rule.mosq_error_rate
                 truths[obj.name] = (self._truth(obj, batch.a, batch.b, batch.horizon), self._rate(obj.name, rate))
-        out = {}
-        for name, (answers, rate) in truths.items():
-            salt = zlib.crc32(name.encode()) ^ (self.seed << 32)
-            persistent = _uniform(keys, salt) < rate
-            side = (_uniform(keys, salt, 7) < 0.5).astype(np.int8)
-            answers = _flip(answers, persistent, side)
-            noisy = _uniform(keys, salt, 1000 + sample) < self.sample_flip_rate
-            out[name] = _flip(answers, noisy, 1 - side)
-        return out
+        return truths
 
     # --- Teacher interface -------------------------------------------------------------------------------
 

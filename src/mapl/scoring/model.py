@@ -1,0 +1,120 @@
+"""The multi-head preference scoring model: a transformer trunk over state tokens, one score head per objective.
+
+Input: a batch of state sequences ``(B, T, D)`` (D = the per-state feature vector of ``scoring.features``);
+output: per-state scores ``(B, T, K)``, one column per objective head. The trajectory's return under head k is
+the sum of its per-state scores (paper Eq. 3).
+
+Attention context (``context``):
+- ``"state"`` (default): each token attends only to itself, so a state's score depends on that state alone.
+  This is what makes ``sigma(s_t)`` well defined at policy time, one state per env per step, exactly as it
+  is during training. With one token the attention reduces to its value/output projections, which the
+  policy-time path uses directly (same weights, same numbers, a fraction of the cost).
+- ``"trajectory"``: full attention over the M states of a trajectory (Preference Transformer style). Scores
+  then depend on the neighbouring states; at policy time they are evaluated on single states, which is an
+  approximation. Provided for experiments.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+import torch
+from torch import nn
+
+
+@dataclass
+class ScorerConfig:
+    """Architecture (paper appendix: embedding 256, 2 layers, 4 heads, feed-forward 512, dropout 0.1)."""
+
+    input_dim: int = 19
+    objectives: list[str] = field(default_factory=lambda: ["velocity", "stability", "smoothness"])
+    embed_dim: int = 256
+    num_layers: int = 2
+    num_heads: int = 4
+    ff_dim: int = 512
+    dropout: float = 0.1
+    max_len: int = 64
+    context: str = "state"
+
+    def __post_init__(self) -> None:
+        from mapl.errors import ConfigError
+
+        if self.context not in ("state", "trajectory"):
+            raise ConfigError(f"scorer context must be 'state' or 'trajectory', got {self.context!r}")
+        if not self.objectives:
+            raise ConfigError("the scorer needs at least one objective head")
+        if self.embed_dim % self.num_heads:
+            raise ConfigError("scorer embed_dim must be a multiple of num_heads")
+
+
+class PreferenceScorer(nn.Module):
+    """Shared transformer trunk with one linear score head per objective."""
+
+    def __init__(self, cfg: ScorerConfig):
+        super().__init__()
+        self.cfg = cfg
+        self.register_buffer("feature_mean", torch.zeros(cfg.input_dim))
+        self.register_buffer("feature_std", torch.ones(cfg.input_dim))
+        # per-head affine normalisation of the scores (set after training, see normalise_heads)
+        self.register_buffer("score_mean", torch.zeros(len(cfg.objectives)))
+        self.register_buffer("score_std", torch.ones(len(cfg.objectives)))
+        self.embed = nn.Linear(cfg.input_dim, cfg.embed_dim)
+        self.position = nn.Embedding(cfg.max_len, cfg.embed_dim) if cfg.context == "trajectory" else None
+        layer = nn.TransformerEncoderLayer(
+            cfg.embed_dim, cfg.num_heads, cfg.ff_dim, cfg.dropout, batch_first=True, norm_first=True
+        )
+        self.trunk = nn.TransformerEncoder(layer, cfg.num_layers, enable_nested_tensor=False)
+        self.final_norm = nn.LayerNorm(cfg.embed_dim)
+        self.heads = nn.ModuleDict({name: nn.Linear(cfg.embed_dim, 1) for name in cfg.objectives})
+
+    @property
+    def objectives(self) -> list[str]:
+        return list(self.cfg.objectives)
+
+    def set_feature_normalisation(self, mean: torch.Tensor, std: torch.Tensor) -> None:
+        self.feature_mean.copy_(mean)
+        self.feature_std.copy_(torch.clamp(std, min=1e-3))
+
+    def forward(self, states: torch.Tensor) -> torch.Tensor:
+        """Raw per-state scores (B, T, K) for state sequences (B, T, D)."""
+        x = self.embed((states - self.feature_mean) / self.feature_std)
+        t = states.shape[1]
+        if self.position is not None:
+            x = x + self.position(torch.arange(t, device=states.device))
+            mask = None
+        else:
+            mask = ~torch.eye(t, dtype=torch.bool, device=states.device)  # True = not allowed to attend
+        h = self.final_norm(self.trunk(x, mask=mask))
+        return torch.cat([head(h) for head in self.heads.values()], dim=-1)
+
+    def score_states(self, states: torch.Tensor) -> torch.Tensor:
+        """Raw per-state scores (N, K) of independent states (N, D): the policy-time path.
+
+        For ``context="state"`` a lone token's attention is its value and output projections, so this runs
+        them directly instead of building a length-1 attention. Numerically the same as ``forward``.
+        """
+        x = self.embed((states - self.feature_mean) / self.feature_std)
+        if self.position is not None:
+            x = x + self.position.weight[0]
+        for layer in self.trunk.layers:
+            attn = layer.self_attn
+            d = attn.embed_dim
+            v = nn.functional.linear(layer.norm1(x), attn.in_proj_weight[2 * d :], attn.in_proj_bias[2 * d :])
+            x = x + layer.dropout1(attn.out_proj(v))
+            x = x + layer.dropout2(layer.linear2(layer.dropout(layer.activation(layer.linear1(layer.norm2(x))))))
+        h = self.final_norm(x)
+        return torch.cat([head(h) for head in self.heads.values()], dim=-1)
+
+    def normalised(self, raw: torch.Tensor) -> torch.Tensor:
+        """Per-head scores with zero mean and unit spread over the reference states (so lambda means weight)."""
+        return (raw - self.score_mean) / self.score_std
+
+    @torch.no_grad()
+    def normalise_heads(self, states: torch.Tensor) -> None:
+        """Fit the per-head normalisation on reference states (N, D), e.g. every state in the buffer."""
+        raw = self.score_states(states)
+        self.score_mean.copy_(raw.mean(dim=0))
+        self.score_std.copy_(torch.clamp(raw.std(dim=0), min=1e-6))
+
+    def describe(self) -> dict:
+        return asdict(self.cfg)

@@ -1,0 +1,143 @@
+"""Bradley-Terry training of the multi-head scorer on labelled trajectory pairs (paper Eq. 3-4).
+
+For head k, the return of a trajectory is the sum of its per-state scores; P(tau1 > tau0) =
+sigmoid(R1 - R0). The loss is the cross-entropy against the label's probability that tau1 is better:
+0 (tau0 better), 1 (tau1 better), 0.5 (equal), or, with ``soft_labels``, the vote fraction. Labels missing
+for a head (NaN) are masked out of that head's loss. All pairs of a batch and all heads in one pass.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from torch import nn
+
+from mapl.scoring.model import PreferenceScorer
+
+
+@dataclass
+class ScorerTrainConfig:
+    """Paper appendix: batch 32, 80 epochs, learning rate 4e-5 to epoch 20, 3e-5 to 70, 8e-5 to 80."""
+
+    batch_size: int = 32
+    epochs: int = 80
+    lr_schedule: list[tuple[float, int]] = field(default_factory=lambda: [(4e-5, 20), (3e-5, 70), (8e-5, 80)])
+    weight_decay: float = 0.0
+    val_fraction: float = 0.1
+    soft_labels: bool = False
+    seed: int = 0
+
+    def lr_at(self, epoch: int) -> float:
+        """Learning rate of ``epoch`` (0-based): the first schedule entry whose end epoch is beyond it."""
+        for lr, until in self.lr_schedule:
+            if epoch < until:
+                return lr
+        return self.lr_schedule[-1][0]
+
+
+@dataclass
+class PairData:
+    """Labelled pairs: states (P, 2, M, D) and per-head targets (P, K) in [0, 1] with NaN for missing."""
+
+    states: np.ndarray
+    targets: np.ndarray
+
+    def __post_init__(self) -> None:
+        if self.states.ndim != 4 or self.states.shape[1] != 2:
+            raise ValueError(f"pair states must be (P, 2, M, D), got {self.states.shape}")
+        if self.targets.shape[0] != self.states.shape[0]:
+            raise ValueError("one target row per pair")
+
+    def __len__(self) -> int:
+        return self.states.shape[0]
+
+
+def bradley_terry_loss(scores0: torch.Tensor, scores1: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
+    """Per-head BT cross-entropy, summed over heads and averaged over labelled pairs.
+
+    ``scores0``/``scores1``: per-state scores (B, M, K); ``targets``: P(tau1 better) (B, K), NaN = no label.
+    """
+    logits = scores1.sum(dim=1) - scores0.sum(dim=1)
+    mask = ~torch.isnan(targets)
+    safe = torch.where(mask, targets, torch.zeros_like(targets))
+    per = nn.functional.binary_cross_entropy_with_logits(logits, safe, reduction="none") * mask
+    return per.sum(dim=1).sum() / mask.any(dim=1).sum().clamp(min=1)
+
+
+def pair_accuracy(model: PreferenceScorer, data: PairData, batch: int = 512) -> dict[str, float]:
+    """Per-head fraction of strict labels (not ties, not missing) whose preferred side scores higher."""
+    model.eval()
+    logits = []
+    with torch.no_grad():
+        for i in range(0, len(data), batch):
+            s = torch.as_tensor(data.states[i : i + batch], dtype=torch.float32)
+            b, _, m, d = s.shape
+            scores = model(s.reshape(b * 2, m, d)).reshape(b, 2, m, -1)
+            logits.append((scores[:, 1].sum(1) - scores[:, 0].sum(1)).numpy())
+    logit = np.concatenate(logits) if logits else np.zeros((0, len(model.objectives)))
+    out = {}
+    for k, name in enumerate(model.objectives):
+        t = data.targets[:, k]
+        strict = ~np.isnan(t) & (t != 0.5)
+        if strict.any():
+            out[name] = float(np.mean((logit[strict, k] > 0) == (t[strict] > 0.5)))
+        else:
+            out[name] = float("nan")
+    return out
+
+
+def split_pairs(data: PairData, fraction: float, seed: int) -> tuple[PairData, PairData]:
+    """Random train / held-out split."""
+    rng = np.random.default_rng(seed)
+    order = rng.permutation(len(data))
+    n_val = int(round(len(data) * fraction)) if len(data) > 1 else 0
+    val, train = order[:n_val], order[n_val:]
+    return PairData(data.states[train], data.targets[train]), PairData(data.states[val], data.targets[val])
+
+
+def train_scorer(
+    model: PreferenceScorer, data: PairData, cfg: ScorerTrainConfig, progress: bool = False
+) -> dict[str, object]:
+    """Fit ``model`` on ``data``; returns losses per epoch and held-out accuracy per head."""
+    torch.manual_seed(cfg.seed)
+    train, val = split_pairs(data, cfg.val_fraction, cfg.seed)
+    flat = train.states.reshape(-1, train.states.shape[-1])
+    model.set_feature_normalisation(torch.as_tensor(flat.mean(0)), torch.as_tensor(flat.std(0)))
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr_at(0), weight_decay=cfg.weight_decay)
+    states = torch.as_tensor(train.states, dtype=torch.float32)
+    targets = torch.as_tensor(train.targets, dtype=torch.float32)
+    rng = np.random.default_rng(cfg.seed)
+    losses = []
+    epochs = range(cfg.epochs)
+    if progress:
+        from tqdm import tqdm
+
+        epochs = tqdm(epochs, desc="scorer", unit="epoch", leave=False)
+    for epoch in epochs:
+        for group in opt.param_groups:
+            group["lr"] = cfg.lr_at(epoch)
+        model.train()
+        order = rng.permutation(len(train))
+        total, batches = 0.0, 0
+        for i in range(0, len(order), cfg.batch_size):
+            idx = torch.as_tensor(order[i : i + cfg.batch_size])
+            s = states[idx]
+            b, _, m, d = s.shape
+            scores = model(s.reshape(b * 2, m, d)).reshape(b, 2, m, -1)
+            loss = bradley_terry_loss(scores[:, 0], scores[:, 1], targets[idx])
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            total += float(loss)
+            batches += 1
+        losses.append(total / max(batches, 1))
+    model.eval()
+    return {
+        "train_loss": losses,
+        "train_accuracy": pair_accuracy(model, train),
+        "val_accuracy": pair_accuracy(model, val) if len(val) else {},
+        "num_train": len(train),
+        "num_val": len(val),
+    }
