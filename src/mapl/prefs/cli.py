@@ -134,14 +134,20 @@ def _register_label(subparsers) -> None:
     p.add_argument("--objective-file", action="append", default=[], help="objective YAML file (repeatable)")
     p.add_argument("--set", action="append", default=[], metavar="OBJ.PARAM=VALUE", help="override a parameter")
     p.add_argument("--query", choices=STRATEGIES, default="momq", help="momq (MAPL, default), mosq or sosq")
-    p.add_argument("--teacher", choices=("auto", "rule", "llm"), default="auto",
-                   help=f"auto: llm when --llm-base-url (or {ENV_BASE_URL}) is given, else rule")  # fmt: skip
     p.add_argument("--votes", type=int, default=3, help="K queries per batch, majority vote (default: 3)")
     p.add_argument("--batch-size", type=int, default=20, help="pairs per request (default: 20)")
     p.add_argument("--max-reasks", type=int, default=2, help="follow-ups after an unusable reply (default: 2)")
     p.add_argument("--relabel", action="store_true", help="re-vote pairs already labeled (cached replies reused)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("-v", "--verbose", action="store_true", help="log every re-ask and failed request")
+    add_teacher_arguments(p)
+    p.set_defaults(func=_label)
+
+
+def add_teacher_arguments(p) -> None:
+    """The --teacher, LLM endpoint and rule-teacher options (shared by ``mapl label`` and ``mapl train``)."""
+    p.add_argument("--teacher", choices=("auto", "rule", "rules", "llm"), default="auto",
+                   help=f"auto: llm when --llm-base-url (or {ENV_BASE_URL}) is given, else rule")  # fmt: skip
     g = p.add_argument_group("LLM teacher (key from MAPL_LLM_API_KEY or OPENAI_API_KEY)")
     g.add_argument("--llm-base-url", default=os.environ.get(ENV_BASE_URL), help="OpenAI-compatible base URL")
     g.add_argument("--llm-model", default=os.environ.get(ENV_MODEL, D.model), help=f"model (default: {D.model})")
@@ -170,7 +176,6 @@ def _register_label(subparsers) -> None:
     r.add_argument("--rule-sample-flip-rate", type=float, default=DEFAULT_SAMPLE_FLIP_RATE,
                    help="independent per-sample mistakes (default: %(default)s)")  # fmt: skip
     r.add_argument("--rule-seed", type=int, default=0)
-    p.set_defaults(func=_label)
 
 
 def _key_values(items: list[str], what: str) -> dict[str, float]:
@@ -204,18 +209,42 @@ _LLM_FLAGS = {
 }
 
 
-def _make_teacher(args):
-    kind = args.teacher
+def teacher_settings(args) -> dict:
+    """The teacher options as a plain dict, safe to write to a run's config (the API key is never in it)."""
+    kind = {"rules": "rule"}.get(args.teacher, args.teacher)
     if kind == "auto":
         kind = "llm" if args.llm_base_url else "rule"
     if kind == "rule":
+        return {
+            "kind": "rule",
+            "error_rates": _key_values(args.rule_error_rate, "--rule-error-rate"),
+            "sample_flip_rate": args.rule_sample_flip_rate,
+            "seed": args.rule_seed,
+        }
+    return {"kind": "llm", **{field: getattr(args, flag) for flag, field in _LLM_FLAGS.items()}}
+
+
+def make_teacher(settings: dict):
+    """A teacher from ``teacher_settings`` output (or the same dict read back from a run's config)."""
+    settings = dict(settings)
+    kind = settings.pop("kind", "rule")
+    if kind == "rule":
         from mapl.prefs.rule_teacher import RuleTeacher
 
-        rates = _key_values(args.rule_error_rate, "--rule-error-rate")
-        return RuleTeacher(rates, sample_flip_rate=args.rule_sample_flip_rate, seed=args.rule_seed)
+        return RuleTeacher(
+            settings.get("error_rates") or {},
+            sample_flip_rate=settings.get("sample_flip_rate", DEFAULT_SAMPLE_FLIP_RATE),
+            seed=settings.get("seed", 0),
+        )
+    if kind != "llm":
+        raise ConfigError(f"unknown teacher {kind!r}: use 'rule' or 'llm'")
     from mapl.prefs.llm import LLMTeacher
 
-    return LLMTeacher(LLMConfig(**{field: getattr(args, flag) for flag, field in _LLM_FLAGS.items()}))
+    return LLMTeacher(LLMConfig(**settings))
+
+
+def _make_teacher(args):
+    return make_teacher(teacher_settings(args))
 
 
 def _open_sources(args) -> tuple[LabelStore, np.ndarray | None]:

@@ -130,7 +130,7 @@ def train_scorer(
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
-            total += float(loss)
+            total += float(loss.detach())
             batches += 1
         losses.append(total / max(batches, 1))
     model.eval()

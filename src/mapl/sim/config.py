@@ -13,9 +13,7 @@ from mapl.sim.terrain import TerrainConfig
 TERRAINS = ("plane", "waves", "stairs", "obstacles")
 
 # Legged Gym joint order FL, FR, RL, RR x (hip, thigh, calf).
-JOINT_NAMES = tuple(
-    f"{leg}_{part}_joint" for leg in ("FL", "FR", "RL", "RR") for part in ("hip", "thigh", "calf")
-)
+JOINT_NAMES = tuple(f"{leg}_{part}_joint" for leg in ("FL", "FR", "RL", "RR") for part in ("hip", "thigh", "calf"))
 DEFAULT_JOINT_ANGLES = (0.1, 0.8, -1.5, -0.1, 0.8, -1.5, 0.1, 1.0, -1.5, -0.1, 1.0, -1.5)
 
 

@@ -8,8 +8,9 @@ whole batch. Legged Gym's task conventions throughout (see docs/environment.md).
 1. clip actions, PD targets ``q0 + 0.25 a``, physics substeps;
 2. read the new state and sensors; detect simulation faults;
 3. terminations (base contact, roll/pitch, faults) and time-outs;
-4. expert reward terms with the commands that were active during the step;
-5. the state record (terminal states included), terminal observations;
+4. the state record (terminal states included); reward: the expert terms (always computed and logged)
+   with the commands that were active during the step, or a learned reward replacing them;
+5. terminal observations;
 6. curriculum and reset of finished envs; command resampling and heading; pushes;
 7. observations.
 """
@@ -179,9 +180,7 @@ class LocomotionEnv(VecEnv):
         all_ids = np.arange(self.num_envs)
         if self.terrain is not None:
             grid = self.cfg.terrain_grid
-            levels, cols = assign_tiles(
-                self.num_envs, grid.num_cols, self.rng, self.cfg.max_init_level, grid.num_rows
-            )
+            levels, cols = assign_tiles(self.num_envs, grid.num_cols, self.rng, self.cfg.max_init_level, grid.num_rows)
             self.terrain_levels[:], self.terrain_cols[:] = levels, cols
             self.env_origins[:] = self.terrain.env_origins(levels, cols)
             self.terrain_types[:] = self.column_codes[cols]
@@ -205,17 +204,15 @@ class LocomotionEnv(VecEnv):
         self.common_step_counter += 1
 
         terminated = (
-            self.base_contact
-            | (np.abs(self.roll) > self.cfg.max_roll)
-            | (np.abs(self.pitch) > self.cfg.max_pitch)
+            self.base_contact | (np.abs(self.roll) > self.cfg.max_roll) | (np.abs(self.pitch) > self.cfg.max_pitch)
         )
         time_outs = (self.episode_length >= self.max_episode_length) | faults
         terminated &= ~faults
         dones = terminated | time_outs
 
+        self._write_state_record(dones, time_outs)  # before rewards: learned rewards read the record
         rewards = self._compute_rewards()
         rewards[faults] = 0.0
-        self._write_state_record(dones, time_outs)
 
         extras: dict[str, Any] = {"log": {}}
         done_ids = np.flatnonzero(dones)
@@ -424,9 +421,7 @@ class LocomotionEnv(VecEnv):
         self.pushed = dr.push_robots and self.common_step_counter % self.push_interval == 0
         if self.pushed:
             v = dr.max_push_vel_xy
-            self.state[:, ST_QVEL.start : ST_QVEL.start + 2] = self.rng.uniform(
-                -v, v, size=(self.num_envs, 2)
-            )
+            self.state[:, ST_QVEL.start : ST_QVEL.start + 2] = self.rng.uniform(-v, v, size=(self.num_envs, 2))
 
     # ------------------------------------------------------------------------------------------ observations
     def _compute_observations(self, ids: np.ndarray | None = None, noise: bool = True) -> TensorDict:
@@ -478,9 +473,7 @@ def _copy_model(model: mujoco.MjModel) -> mujoco.MjModel:
     return copy.copy(model)
 
 
-def make_vec_env(
-    terrain: str, num_envs: int, seed: int = 0, device: str = "cpu", **overrides: Any
-) -> LocomotionEnv:
+def make_vec_env(terrain: str, num_envs: int, seed: int = 0, device: str = "cpu", **overrides: Any) -> LocomotionEnv:
     """Build the batched Go2 env on ``terrain`` (plane, waves, stairs, obstacles) with ``num_envs`` robots.
 
     ``overrides`` set ``EnvConfig`` fields, nested with dicts or dotted keys, e.g.

@@ -9,22 +9,14 @@ def rotate_inverse(quat: np.ndarray, vec: np.ndarray) -> np.ndarray:
     """Express world vectors ``vec`` (N, 3) in the frames given by ``quat`` (N, 4)."""
     w = quat[:, :1]
     u = quat[:, 1:]
-    return (
-        vec * (2.0 * w * w - 1.0)
-        - 2.0 * w * np.cross(u, vec)
-        + 2.0 * u * np.sum(u * vec, axis=1, keepdims=True)
-    )
+    return vec * (2.0 * w * w - 1.0) - 2.0 * w * np.cross(u, vec) + 2.0 * u * np.sum(u * vec, axis=1, keepdims=True)
 
 
 def rotate(quat: np.ndarray, vec: np.ndarray) -> np.ndarray:
     """Rotate body-frame vectors ``vec`` (N, 3) into the world by ``quat`` (N, 4)."""
     w = quat[:, :1]
     u = quat[:, 1:]
-    return (
-        vec * (2.0 * w * w - 1.0)
-        + 2.0 * w * np.cross(u, vec)
-        + 2.0 * u * np.sum(u * vec, axis=1, keepdims=True)
-    )
+    return vec * (2.0 * w * w - 1.0) + 2.0 * w * np.cross(u, vec) + 2.0 * u * np.sum(u * vec, axis=1, keepdims=True)
 
 
 def euler_rpy(quat: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -36,9 +36,7 @@ class SensorLayout:
 def _sensor_block() -> str:
     lines = []
     for foot in FEET:
-        lines.append(
-            f'<contact name="{foot}_foot_force" body1="{foot}_foot" data="force" reduce="netforce"/>'
-        )
+        lines.append(f'<contact name="{foot}_foot_force" body1="{foot}_foot" data="force" reduce="netforce"/>')
     for body in THIGHS_AND_CALVES:
         lines.append(f'<contact name="{body}_force" body1="{body}" data="force" reduce="netforce"/>')
     lines.append('<contact name="base_force" body1="base" data="force" reduce="netforce"/>')
@@ -52,9 +50,7 @@ SENSORS = SensorLayout(
 )
 
 
-def build_model(
-    physics: PhysicsConfig, terrain: Terrain | None = None, friction: float = 1.0
-) -> mujoco.MjModel:
+def build_model(physics: PhysicsConfig, terrain: Terrain | None = None, friction: float = 1.0) -> mujoco.MjModel:
     """Compile the scene: Go2 on a plane (``terrain=None``) or on the terrain's heightfield."""
     xml = robot_xml()
     ground_attrs = f'contype="0" conaffinity="1" condim="3" priority="1" friction="{friction} 0.005 0.0001"'

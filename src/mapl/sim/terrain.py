@@ -93,12 +93,7 @@ class TerrainConfig:
             raise ConfigError(f"unknown terrain kind {self.kind!r}; expected one of {', '.join(KINDS)}")
         if self.num_rows < 1 or self.num_cols < 1:
             raise ConfigError("terrain num_rows and num_cols must be >= 1")
-        if (
-            self.tile_size <= 0
-            or self.horizontal_scale <= 0
-            or self.vertical_scale <= 0
-            or self.border_size < 0
-        ):
+        if self.tile_size <= 0 or self.horizontal_scale <= 0 or self.vertical_scale <= 0 or self.border_size < 0:
             raise ConfigError("terrain sizes and scales must be positive (border_size >= 0)")
 
 

@@ -13,7 +13,7 @@ import yaml
 from mapl.errors import ConfigError, MaplError
 from mapl.sim.config import TERRAINS
 
-METHODS = ("expert",)
+METHODS = ("expert", "mapl")
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -45,17 +45,32 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="override one setting, e.g. env.noise.enabled=false or train.algorithm.learning_rate=5e-4",
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    m = p.add_argument_group("MAPL (--method mapl; every field also as --set mapl.KEY=VALUE)")
+    m.add_argument(
+        "--objectives", default=None, help="comma list of objectives (default: velocity,stability,smoothness)"
+    )
+    m.add_argument("--objective-file", action="append", default=[], help="objective YAML file (repeatable)")
+    m.add_argument("--query", choices=("momq", "mosq", "sosq"), default=None, help="prompting strategy (default momq)")
+    m.add_argument("--lambdas", default=None, help="aggregation weights, e.g. velocity=1.5,stability=1,smoothness=0.1")
+    m.add_argument("--votes", type=int, default=None, help="K queries per batch, majority vote (default 3)")
+    m.add_argument("--update-every", type=int, default=None, help="T_P: PPO iterations between scorer updates")
+    m.add_argument("--pairs-per-update", type=int, default=None)
+    m.add_argument("--buffer-size", type=int, default=None, help="B: trajectories kept")
+    m.add_argument("--reward-mode", choices=("potential", "score"), default=None)
+    from mapl.prefs.cli import add_teacher_arguments
+
+    add_teacher_arguments(p)
     p.set_defaults(func=run_train)
 
 
 def parse_overrides(items: list[str]) -> dict[str, dict[str, Any]]:
     """``section.key.sub=value`` strings into {'env': {...}, 'train': {...}} (values parsed as YAML)."""
-    out: dict[str, dict[str, Any]] = {"env": {}, "train": {}}
+    out: dict[str, dict[str, Any]] = {"env": {}, "train": {}, "mapl": {}}
     for item in items:
         key, sep, raw = item.partition("=")
         section, _, rest = key.partition(".")
         if not sep or section not in out or not rest:
-            raise ConfigError(f"bad --set {item!r}: expected env.KEY=VALUE or train.KEY=VALUE")
+            raise ConfigError(f"bad --set {item!r}: expected env.KEY=VALUE, train.KEY=VALUE or mapl.KEY=VALUE")
         try:
             value = yaml.safe_load(raw)
         except yaml.YAMLError:
@@ -70,16 +85,16 @@ def parse_overrides(items: list[str]) -> dict[str, dict[str, Any]]:
 
 def load_config_file(path: Path | None) -> dict[str, dict[str, Any]]:
     if path is None:
-        return {"env": {}, "train": {}}
+        return {"env": {}, "train": {}, "mapl": {}}
     if not path.is_file():
         raise ConfigError(f"config file not found: {path}")
     try:
         data = yaml.safe_load(path.read_text()) or {}
     except yaml.YAMLError as exc:
         raise ConfigError(f"{path} is not valid YAML: {exc}") from None
-    if not isinstance(data, dict) or set(data) - {"env", "train"}:
-        raise ConfigError(f"{path}: expected only top-level 'env:' and 'train:' sections")
-    return {"env": data.get("env") or {}, "train": data.get("train") or {}}
+    if not isinstance(data, dict) or set(data) - {"env", "train", "mapl"}:
+        raise ConfigError(f"{path}: expected only top-level 'env:', 'train:' and 'mapl:' sections")
+    return {"env": data.get("env") or {}, "train": data.get("train") or {}, "mapl": data.get("mapl") or {}}
 
 
 def _deep_merge(base: dict, extra: dict) -> dict:
@@ -105,7 +120,7 @@ def build_run_config(args: argparse.Namespace) -> dict[str, Any]:
     env_over.pop("terrain", None)
     env_cfg = make_env_config(args.terrain, int(num_envs), **env_over)
     train_cfg = make_train_config(args.preset, **train_over)
-    return {
+    config = {
         "method": args.method,
         "seed": args.seed,
         "preset": args.preset,
@@ -113,6 +128,37 @@ def build_run_config(args: argparse.Namespace) -> dict[str, Any]:
         "env": rd.env_config_to_dict(env_cfg),
         "train": train_cfg,
     }
+    if args.method == "mapl":
+        config["mapl"] = build_mapl_config(args, _deep_merge(file_cfg["mapl"], cli_cfg["mapl"]))
+    return config
+
+
+def build_mapl_config(args: argparse.Namespace, overrides: dict[str, Any]) -> dict[str, Any]:
+    """MAPL settings: defaults, the preset's scorer size, the file/--set overrides, then the named flags."""
+    from dataclasses import asdict
+
+    from mapl.methods.mapl import CPU_SCORER, mapl_config_from_dict
+    from mapl.prefs.cli import _key_values, teacher_settings
+
+    data: dict[str, Any] = {"scorer": dict(CPU_SCORER)} if args.preset == "cpu" else {}
+    data = _deep_merge(data, overrides)
+    flags = {
+        "query": args.query,
+        "votes": args.votes,
+        "update_every": args.update_every,
+        "pairs_per_update": args.pairs_per_update,
+        "buffer_size": args.buffer_size,
+        "reward_mode": args.reward_mode,
+    }
+    data.update({k: v for k, v in flags.items() if v is not None})
+    if args.objectives:
+        data["objectives"] = [n.strip() for n in args.objectives.split(",") if n.strip()]
+    if args.objective_file:
+        data["objective_files"] = [str(Path(f).resolve()) for f in args.objective_file]
+    if args.lambdas:
+        data["lambdas"] = _key_values(args.lambdas.split(","), "--lambdas")
+    data["teacher"] = teacher_settings(args)
+    return asdict(mapl_config_from_dict(data))
 
 
 def run_train(args: argparse.Namespace) -> int:
@@ -136,8 +182,19 @@ def run_train(args: argparse.Namespace) -> int:
     env_cfg = rd.env_config_from_dict(config["env"])
     env = LocomotionEnv(env_cfg, seed=int(config["seed"]), device=config.get("device", args.device))
     trainer = Trainer(run_dir, config, env, resume=args.resume)
+    loop = None
+    if config["method"] == "mapl":
+        from mapl.methods.mapl import MaplLoop, mapl_config_from_dict
+
+        loop = MaplLoop(trainer, mapl_config_from_dict(config.get("mapl")), resume=args.resume,
+                        progress=not args.no_progress)  # fmt: skip
+        loop.start()
     start = time.time()
-    trainer.train(args.iterations, show_progress=not args.no_progress)
+    try:
+        trainer.train(args.iterations, show_progress=not args.no_progress)
+    finally:
+        if loop is not None:
+            loop.close()
     summary = summarize(run_dir, minutes=(time.time() - start) / 60)
     rd.write_summary(run_dir, summary)
     print(format_summary(summary))

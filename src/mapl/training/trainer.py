@@ -90,6 +90,7 @@ class Trainer:
         if resume:
             self._resume()
         self._steps_in_learn = 0
+        self._learning = False
         self._faults_at_iter_start = env.fault_count
         env.step_hooks.append(self._on_step)
 
@@ -143,17 +144,21 @@ class Trainer:
         )
         log_path = self.run_dir / "train.log"
         fresh = self._learn_start == 0
+        self._learning = True
         try:
             with log_path.open("a") as log, contextlib.redirect_stdout(log):
                 self.runner.learn(num_iterations, init_at_random_ep_len=fresh)
                 self._finish_iteration(self.runner.current_learning_iteration)
         finally:
+            self._learning = False
             self.progress.close()
         # Next call of learn() must not repeat the last iteration index (RSL-RL gotcha).
         self.runner.current_learning_iteration += 1
         return self._last_metrics
 
     def _on_step(self, env: LocomotionEnv) -> None:
+        if not self._learning:  # env steps outside PPO (e.g. collecting initial trajectories)
+            return
         if self._steps_in_learn and self._steps_in_learn % self.steps_per_iter == 0:
             self._finish_iteration(self._learn_start + self._steps_in_learn // self.steps_per_iter - 1)
         self.metrics.update(env)

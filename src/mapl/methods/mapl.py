@@ -1,0 +1,304 @@
+"""MAPL (paper Algorithm 1) on RSL-RL: preferences per objective -> multi-head scorer -> potential reward.
+
+1. Fill the trajectory buffer B with L trajectories of the initial policy; label pairs; train the scorer.
+2. PPO on r_t = sigma(s_t) - sigma(s_{t-1}) (the env's expert reward is replaced, still logged).
+3. Every T_P PPO iterations: the buffer already holds the newest policy's trajectories (the recorder runs in
+   every env step), so sample new pairs from it, label only those, retrain (or fine-tune) the scorer, and
+   swap it into the reward.
+
+A "round" is one scorer update. Its steps are ordered so that a kill at any point resumes cleanly: the
+buffer is saved, then the round's trajectories and pairs go to the label store and the round is marked
+started, then labels (every reply cached in the store), then the scorer is trained and saved and the round
+marked done. ``--resume`` reloads the buffer and the last finished scorer and redoes an unfinished round
+from the store's pairs, so no pair is labelled twice and no reply is asked for again.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from mapl.errors import ConfigError, MaplError
+from mapl.prefs.buffer import TrajectoryBuffer
+from mapl.prefs.labeler import Labeler, LabelSettings
+from mapl.prefs.objectives import load_objectives
+from mapl.prefs.prompts import build_queries
+from mapl.prefs.store import LabelStore
+from mapl.prefs.trajectory import TrajectoryRecorder
+from mapl.rewards.learned import LAMBDA_PRESETS, LearnedReward, resolve_lambdas
+from mapl.scoring.features import STATE_DIM, stack_features
+from mapl.scoring.model import PreferenceScorer, ScorerConfig
+from mapl.scoring.train import PairData, ScorerTrainConfig, train_scorer
+from mapl.training.run_dir import write_atomic
+
+BUFFER_FILE = "trajectories.npz"
+STORE_FILE = "labels.sqlite"
+SCORER_FILE = "checkpoints/scorer.pt"
+STATE_FILE = "mapl_state.json"
+
+
+@dataclass
+class MaplConfig:
+    """Settings of the MAPL loop; defaults documented against the paper in docs/mapl.md."""
+
+    objectives: list[str] = field(default_factory=lambda: ["velocity", "stability", "smoothness"])
+    objective_files: list[str] = field(default_factory=list)
+    objective_params: dict[str, float] = field(default_factory=dict)
+    query: str = "momq"  # one prompt per objective (MAPL); mosq / sosq for the paper's comparisons
+    lambdas: dict[str, float] | None = None  # None: the paper's preset for the terrain
+    teacher: dict[str, Any] = field(default_factory=lambda: {"kind": "rule"})
+    votes: int = 3  # K
+    horizon: int = 60  # H steps per trajectory
+    states: int = 6  # M downsampled states
+    buffer_size: int = 1000  # B
+    initial_trajectories: int = 1000  # L
+    initial_pairs: int = 500
+    update_every: int = 100  # T_P, in PPO iterations
+    pairs_per_update: int = 500
+    max_training_pairs: int = 1000  # the scorer trains on the newest labelled pairs
+    scorer_update: str = "retrain"  # or "finetune"
+    reward_mode: str = "potential"  # or "score" (the paper's ablation)
+    reward_scale: float = 1.0
+    scorer: dict[str, Any] = field(default_factory=dict)  # ScorerConfig overrides
+    scorer_train: dict[str, Any] = field(default_factory=dict)  # ScorerTrainConfig overrides
+
+    def __post_init__(self) -> None:
+        if self.scorer_update not in ("retrain", "finetune"):
+            raise ConfigError(f"scorer_update must be 'retrain' or 'finetune', got {self.scorer_update!r}")
+        for name in ("votes", "horizon", "states", "buffer_size", "initial_trajectories", "initial_pairs",
+                     "update_every", "pairs_per_update", "max_training_pairs"):  # fmt: skip
+            if int(getattr(self, name)) < 1:
+                raise ConfigError(f"mapl.{name} must be >= 1")
+        if self.horizon % self.states:
+            raise ConfigError(f"mapl.horizon ({self.horizon}) must be a multiple of mapl.states ({self.states})")
+
+
+#: CPU-sized scorer for ``--preset cpu``: the paper's depth and heads at half the width (docs/benchmarks.md).
+CPU_SCORER = {"embed_dim": 128, "ff_dim": 256}
+
+
+class MaplLoop:
+    """Wires the recorder, buffer, labeler, scorer and learned reward into a ``Trainer``."""
+
+    def __init__(self, trainer, cfg: MaplConfig, resume: bool = False, progress: bool = True):
+        self.trainer = trainer
+        self.env = env = trainer.env
+        self.cfg = cfg
+        self.run_dir = Path(trainer.run_dir)
+        self.progress = progress
+        self.rng = np.random.default_rng([int(trainer.config.get("seed", 0)), 7])
+        self.objectives = load_objectives(cfg.objectives, cfg.objective_files, cfg.objective_params)
+        self.queries = build_queries(cfg.query, self.objectives)
+        self.label_names = [name for q in self.queries for name in q.outputs]  # one scorer head each
+        weights = cfg.lambdas or (LAMBDA_PRESETS[env.cfg.terrain] if len(self.label_names) > 1 else {})
+        if len(self.label_names) == 1 and not cfg.lambdas:
+            weights = {self.label_names[0]: 1.0}  # a single overall preference (SOSQ / LAPP-style)
+        self.lambdas = resolve_lambdas(self.label_names, weights)
+        from mapl.prefs.cli import make_teacher
+
+        self.teacher = make_teacher(cfg.teacher)
+        self.settings = LabelSettings(votes=cfg.votes, progress=progress)
+        self.store = LabelStore.open(self.run_dir / STORE_FILE)
+        self.labeler = Labeler(self.store, self.teacher, self.queries, self.settings)
+        self.buffer = TrajectoryBuffer(cfg.buffer_size)
+        self.state = {"round": -1, "round_done": True, "last_update_iteration": -1}
+        self.scorer: PreferenceScorer | None = None
+        self.reward: LearnedReward | None = None
+        self.last_round: dict[str, Any] = {}
+        if resume:
+            self._load()
+        self.recorder = TrajectoryRecorder(env.num_envs, self.buffer, horizon=cfg.horizon, states=cfg.states)
+        self._heads_sum = np.zeros(len(self.label_names))
+        self._heads_sq = np.zeros(len(self.label_names))
+        self._reward_sum = 0.0
+        self._steps = 0
+        env.step_hooks.append(self._on_step)
+        trainer.iteration_hooks.append(self._on_iteration)
+
+    # ------------------------------------------------------------------------------------- lifecycle
+    def start(self) -> None:
+        """Before PPO: the initial round for a new run, or finishing an interrupted round after --resume."""
+        if self.scorer is None and self.state["round"] < 0:
+            self._collect_initial()
+            self.run_round(initial=True)
+        elif not self.state["round_done"]:
+            print(f"resuming interrupted scorer round {self.state['round']}")
+            self.run_round(initial=self.state["round"] == 0, redo=True)
+        if self.scorer is None:
+            raise MaplError(f"{self.run_dir} has no trained scorer to resume from")
+        self._install_reward()
+
+    def _collect_initial(self) -> None:
+        """Roll out the initial (stochastic) policy until the buffer holds L trajectories."""
+        actor = self.trainer.runner.alg.actor
+        obs = self.env.get_observations()
+        need = min(self.cfg.initial_trajectories, self.cfg.buffer_size)
+        max_steps = 50 * self.cfg.horizon
+        with torch.inference_mode():
+            for _ in range(max_steps):
+                if len(self.buffer) >= need:
+                    break
+                obs, _, _, _ = self.env.step(actor(obs, stochastic_output=True))
+        if len(self.buffer) < 2:
+            raise MaplError("the initial policy produced fewer than 2 trajectories")
+
+    def _on_step(self, env) -> None:
+        self.recorder.add(env.state_record)
+        if self.reward is not None:
+            heads = self.reward.last_heads
+            self._heads_sum += heads.mean(axis=0)
+            self._heads_sq += (heads**2).mean(axis=0)
+            self._steps += 1
+
+    def _on_iteration(self, iteration: int) -> None:
+        self._log_reward_stats(iteration)
+        if (iteration + 1) % self.cfg.update_every == 0 and iteration > self.state["last_update_iteration"]:
+            with torch.inference_mode(False), torch.enable_grad():
+                self.run_round(iteration=iteration)
+            self._install_reward()
+
+    # ------------------------------------------------------------------------------------- one round
+    def run_round(self, iteration: int = -1, initial: bool = False, redo: bool = False) -> dict[str, Any]:
+        """Sample (or, when redoing, reload) pairs, label them, train the scorer and save everything."""
+        if redo:
+            rnd = self.state["round"]
+            pair_ids, _, _ = self.store.pairs(round=rnd)
+            iteration = self.state.get("iteration", iteration)
+        else:
+            rnd = self.state["round"] + 1
+            self.buffer.save(self.run_dir / BUFFER_FILE)
+            n = self.cfg.initial_pairs if initial else self.cfg.pairs_per_update
+            pairs = self.buffer.sample_pairs(n, self.rng)
+            self.store.add_trajectories(self.buffer.get(np.unique(pairs)), source=f"round {rnd}")
+            pair_ids = self.store.add_pairs(pairs[:, 0], pairs[:, 1], round=rnd)
+            self.state = {"round": rnd, "round_done": False, "iteration": iteration,
+                          "last_update_iteration": self.state["last_update_iteration"]}  # fmt: skip
+            self._save_state()
+        summary = self.labeler.label(pair_ids)
+        data = self._training_pairs()
+        result = self._train(data)
+        self.state.update(round_done=True, last_update_iteration=iteration)
+        self._save_state()
+        self.last_round = {"round": rnd, "pairs": int(len(pair_ids)), "labels": summary.as_dict(), **result}
+        self._log_round(iteration, summary)
+        return self.last_round
+
+    def _training_pairs(self) -> PairData:
+        data = self.store.preference_data(self.label_names, query=self.queries[0].name if len(self.queries) == 1
+                                          else None)  # fmt: skip
+        keep = slice(max(0, len(data) - self.cfg.max_training_pairs), None)
+        a = stack_features({k: v[keep] for k, v in data.a.items()})
+        b = stack_features({k: v[keep] for k, v in data.b.items()})
+        soft = bool(self.cfg.scorer_train.get("soft_labels", False))
+        targets = (data.soft if soft else data.label)[keep]
+        return PairData(np.stack([a, b], axis=1), targets.astype(np.float32))
+
+    def _train(self, data: PairData) -> dict[str, Any]:
+        if len(data) < 2:
+            raise MaplError("fewer than 2 labelled pairs: the teacher failed on every batch (see the label summary)")
+        if self.scorer is None or self.cfg.scorer_update == "retrain":
+            scorer_cfg = {"input_dim": STATE_DIM, "objectives": self.label_names, **self.cfg.scorer}
+            scorer = PreferenceScorer(ScorerConfig(**scorer_cfg))
+        else:
+            scorer = copy.deepcopy(self.scorer)
+        train_cfg = ScorerTrainConfig(**{"seed": int(self.state["round"]), **self.cfg.scorer_train})
+        result = train_scorer(scorer, data, train_cfg, progress=self.progress)
+        reference = stack_features(self.buffer.all().features).reshape(-1, STATE_DIM)
+        scorer.normalise_heads(torch.as_tensor(reference))
+        self.scorer = scorer
+        path = self.run_dir / SCORER_FILE
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(path.name + ".tmp")
+        torch.save({"config": asdict(scorer.cfg), "state_dict": scorer.state_dict(), "round": self.state["round"]},
+                   tmp)  # fmt: skip
+        tmp.replace(path)
+        return {"val_accuracy": result["val_accuracy"], "final_loss": result["train_loss"][-1],
+                "num_train": result["num_train"], "num_val": result["num_val"]}  # fmt: skip
+
+    def _install_reward(self) -> None:
+        if self.reward is None:
+            interval = self.cfg.horizon // self.cfg.states
+            self.reward = LearnedReward(self.scorer, self.lambdas, self.env.num_envs, interval,
+                                        self.cfg.reward_mode, self.cfg.reward_scale)  # fmt: skip
+            self.env.reward_override = self.reward
+        else:
+            self.reward.swap_scorer(self.scorer)
+
+    # ------------------------------------------------------------------------------------- persistence
+    def _save_state(self) -> None:
+        write_atomic(self.run_dir / STATE_FILE, json.dumps(self.state))
+
+    def _load(self) -> None:
+        state_path = self.run_dir / STATE_FILE
+        if state_path.is_file():
+            self.state = json.loads(state_path.read_text())
+        buffer_path = self.run_dir / BUFFER_FILE
+        if buffer_path.is_file():
+            self.buffer = TrajectoryBuffer.load(buffer_path, capacity=self.cfg.buffer_size)
+        scorer_path = self.run_dir / SCORER_FILE
+        if scorer_path.is_file():
+            self.scorer = load_scorer(scorer_path)
+
+    # ------------------------------------------------------------------------------------- logging
+    def _writer(self):
+        return self.trainer.runner.logger.writer
+
+    def _log_round(self, iteration: int, summary) -> None:
+        writer = self._writer()
+        step = max(iteration, 0)
+        acc = self.last_round.get("val_accuracy", {})
+        line = ", ".join(f"{k} {v:.2f}" for k, v in acc.items())
+        print(f"scorer round {self.last_round['round']}: {self.last_round['pairs']} pairs, held-out accuracy {line}")
+        if writer is None:
+            return
+        for name, value in acc.items():
+            writer.add_scalar(f"Scorer/val_accuracy_{name}", value, step)
+        writer.add_scalar("Scorer/final_loss", self.last_round["final_loss"], step)
+        counts = self.store.counts()
+        for key, value in counts.items():
+            writer.add_scalar(f"Labels/{key}", value, step)
+        for key, value in self.teacher.usage().items():
+            if isinstance(value, int | float):
+                writer.add_scalar(f"Teacher/{key}", value, step)
+
+    def _log_reward_stats(self, iteration: int) -> None:
+        writer = self._writer()
+        if writer is None or not self._steps:
+            return
+        mean = self._heads_sum / self._steps
+        std = np.sqrt(np.maximum(self._heads_sq / self._steps - mean**2, 0.0))
+        for k, name in enumerate(self.label_names):
+            writer.add_scalar(f"LearnedReward/{name}_mean", mean[k], iteration)
+            writer.add_scalar(f"LearnedReward/{name}_std", std[k], iteration)
+        self._heads_sum[:] = 0.0
+        self._heads_sq[:] = 0.0
+        self._steps = 0
+
+    def close(self) -> None:
+        self.store.close()
+
+
+def load_scorer(path: Path) -> PreferenceScorer:
+    """A saved scorer (weights only: ``torch.load(weights_only=True)``)."""
+    try:
+        data = torch.load(path, map_location="cpu", weights_only=True)
+        scorer = PreferenceScorer(ScorerConfig(**data["config"]))
+        scorer.load_state_dict(data["state_dict"])
+    except (RuntimeError, KeyError, TypeError, ValueError) as exc:
+        raise MaplError(f"{path} is not a loadable mapl scorer: {exc}") from None
+    return scorer.eval()
+
+
+def mapl_config_from_dict(data: dict[str, Any] | None) -> MaplConfig:
+    data = dict(data or {})
+    known = set(MaplConfig.__dataclass_fields__)
+    unknown = set(data) - known
+    if unknown:
+        raise ConfigError(f"unknown mapl config keys {sorted(unknown)}; valid: {sorted(known)}")
+    return MaplConfig(**data)

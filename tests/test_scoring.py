@@ -1,0 +1,154 @@
+"""The scorer, Bradley-Terry training and the learned potential-difference reward."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from mapl.rewards.learned import LAMBDA_PRESETS, LearnedReward, resolve_lambdas
+from mapl.scoring.features import STATE_DIM, LiveStateFeatures, stack_features
+from mapl.scoring.model import PreferenceScorer, ScorerConfig
+from mapl.scoring.train import PairData, ScorerTrainConfig, bradley_terry_loss, pair_accuracy, train_scorer
+from mapl.sim import state_record as sr
+
+SMALL = {"embed_dim": 32, "num_heads": 2, "ff_dim": 64}
+
+
+def test_bradley_terry_loss_values_and_gradient_direction():
+    s0 = torch.zeros(1, 6, 2, requires_grad=True)
+    s1 = torch.zeros(1, 6, 2, requires_grad=True)
+    target = torch.tensor([[1.0, 0.5]])  # head 0: tau1 better; head 1: a tie
+    loss = bradley_terry_loss(s0, s1, target)
+    assert loss.item() == pytest.approx(2 * np.log(2), rel=1e-6)  # p = 0.5 on both heads
+    loss.backward()
+    assert (s1.grad[..., 0] < 0).all() and (s0.grad[..., 0] > 0).all()  # descent raises tau1, lowers tau0
+    assert torch.allclose(s1.grad[..., 1], torch.zeros(1, 6))  # a tie at equal returns is already optimal
+    # missing labels (NaN) contribute nothing
+    nan = torch.tensor([[float("nan"), 1.0]])
+    part = bradley_terry_loss(torch.zeros(1, 6, 2), torch.zeros(1, 6, 2), nan)
+    assert part.item() == pytest.approx(np.log(2))
+    # confident and right is cheap, confident and wrong is expensive
+    good = bradley_terry_loss(torch.zeros(1, 6, 1), torch.ones(1, 6, 1), torch.tensor([[1.0]]))
+    bad = bradley_terry_loss(torch.ones(1, 6, 1), torch.zeros(1, 6, 1), torch.tensor([[1.0]]))
+    assert good.item() < 0.01 < 5.0 < bad.item()
+
+
+def synthetic_pairs(n, rng, d=STATE_DIM, m=6):
+    x = rng.normal(size=(n, 2, m, d)).astype(np.float32)
+    f0 = -np.abs(x[..., 0]).sum(-1)  # objective a: small |feature 0|
+    f1 = x[..., 3].sum(-1) - 0.5 * x[..., 5].sum(-1)  # objective b: linear in features 3 and 5
+    y = np.stack([(f0[:, 1] > f0[:, 0]), (f1[:, 1] > f1[:, 0])], axis=1).astype(np.float32)
+    return PairData(x, y)
+
+
+def test_scorer_learns_a_known_preference_function():
+    rng = np.random.default_rng(0)
+    train, test = synthetic_pairs(800, rng), synthetic_pairs(300, rng)
+    model = PreferenceScorer(ScorerConfig(objectives=["a", "b"], **SMALL))
+    cfg = ScorerTrainConfig(epochs=25, lr_schedule=[(2e-3, 25)], val_fraction=0.1)
+    result = train_scorer(model, train, cfg)
+    acc = pair_accuracy(model, test)
+    assert acc["a"] >= 0.9 and acc["b"] >= 0.9, acc
+    assert set(result["val_accuracy"]) == {"a", "b"} and result["train_loss"][-1] < result["train_loss"][0]
+
+
+def test_paper_schedule_and_defaults():
+    cfg = ScorerTrainConfig()
+    assert (cfg.batch_size, cfg.epochs) == (32, 80)
+    assert [cfg.lr_at(e) for e in (0, 19, 20, 69, 70, 79)] == [4e-5, 4e-5, 3e-5, 3e-5, 8e-5, 8e-5]
+    arch = ScorerConfig()
+    assert (arch.embed_dim, arch.num_layers, arch.num_heads, arch.ff_dim, arch.dropout) == (256, 2, 4, 512, 0.1)
+
+
+def test_policy_time_path_matches_the_sequence_model():
+    model = PreferenceScorer(ScorerConfig(**SMALL)).eval()
+    seq = torch.randn(5, 6, STATE_DIM)
+    per_state = model.score_states(seq.reshape(-1, STATE_DIM)).reshape(5, 6, -1)
+    assert torch.allclose(per_state, model(seq), atol=1e-5)
+    # "state" context: a state's score does not depend on its neighbours
+    other = seq.clone()
+    other[:, 1:] = torch.randn(5, 5, STATE_DIM)
+    assert torch.allclose(model(other)[:, 0], model(seq)[:, 0], atol=1e-5)
+
+
+def test_head_normalisation_and_lambda_weighting():
+    model = PreferenceScorer(ScorerConfig(**SMALL)).eval()
+    states = torch.randn(2000, STATE_DIM) * 3
+    model.normalise_heads(states)
+    with torch.no_grad():
+        z = model.normalised(model.score_states(states))
+    assert torch.allclose(z.mean(0), torch.zeros(3), atol=1e-4)
+    assert torch.allclose(z.std(0), torch.ones(3), atol=1e-3)
+    lam = resolve_lambdas(model.objectives, LAMBDA_PRESETS["stairs"])
+    assert lam.tolist() == [1.5, 1.0, 0.25]
+    reward = LearnedReward(model, lam, num_envs=4, interval=10)
+    sigma = reward.potential(states[:4].numpy())
+    np.testing.assert_allclose(sigma, (z[:4].numpy() * lam).sum(1), rtol=1e-5, atol=1e-5)
+    with pytest.raises(Exception, match="lambda"):
+        resolve_lambdas(["velocity", "gait"], LAMBDA_PRESETS["plane"])
+
+
+def fake_record(n, episode_step, rng):
+    rec = sr.empty_record(n)
+    for name, (shape, dtype, _) in sr.FIELDS.items():
+        rec[name][:] = rng.normal(size=(n, *shape)) if np.issubdtype(dtype, np.floating) else rng.integers(0, 2, (n, *shape))
+    rec["episode_step"][:] = episode_step
+    return rec
+
+
+class FakeEnv:
+    def __init__(self, record):
+        self.state_record = record
+
+
+def test_potential_difference_telescopes_and_is_zero_across_resets():
+    rng = np.random.default_rng(1)
+    model = PreferenceScorer(ScorerConfig(**SMALL)).eval()
+    reward = LearnedReward(model, np.array([1.5, 1.0, 0.1], np.float32), num_envs=2, interval=3)
+    sigmas, rewards = [], []
+    # env 0: one 8-step episode; env 1: a 4-step episode, then a new one of 4 steps
+    steps = [(t, t) for t in range(1, 5)] + [(t, t - 4) for t in range(5, 9)]
+    for s0, s1 in steps:
+        env = FakeEnv(fake_record(2, np.array([s0, s1]), rng))
+        r = reward(env)
+        rewards.append(r)
+        sigmas.append(reward.prev.copy())
+    rewards, sigmas = np.array(rewards), np.array(sigmas)
+    assert rewards[0, 0] == 0.0 and rewards[0, 1] == 0.0  # first step of an episode
+    assert rewards[4, 1] == 0.0  # first step after env 1's reset: no difference across the boundary
+    np.testing.assert_allclose(rewards[1:, 0].sum(), sigmas[-1, 0] - sigmas[0, 0], rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(rewards[5:, 1].sum(), sigmas[-1, 1] - sigmas[4, 1], rtol=1e-5, atol=1e-6)
+    score_mode = LearnedReward(model, np.array([1.5, 1.0, 0.1], np.float32), 2, 3, mode="score")
+    r = score_mode(FakeEnv(fake_record(2, np.array([1, 1]), rng)))
+    np.testing.assert_allclose(r, score_mode.prev)  # the ablation: sigma(s_t) itself
+
+
+def test_live_features_sum_a_trailing_window_within_the_episode():
+    rng = np.random.default_rng(2)
+    live = LiveStateFeatures(1, interval=3)
+    idx = 0
+    from mapl.prefs.features import FEATURES
+    from mapl.scoring.features import FEATURE_ORDER
+
+    for name in FEATURE_ORDER:
+        if name == "action_change":
+            break
+        idx += FEATURES[name].width
+    values = []
+    for t in range(1, 7):
+        rec = fake_record(1, np.array([t if t <= 4 else t - 4]), rng)
+        values.append(float(rec["action_change"][0]))
+        out = live(rec)[0, idx]
+        if t <= 4:
+            expected = sum(values[max(0, t - 3) : t])
+        else:  # a new episode began at t = 5
+            expected = sum(values[4:t])
+        assert out == pytest.approx(expected, rel=1e-5)
+
+
+def test_stack_features_matches_state_dim():
+    from mapl.prefs.features import FEATURES
+
+    feats = {name: np.zeros((3, 6, f.width)) for name, f in FEATURES.items()}
+    assert stack_features(feats).shape == (3, 6, STATE_DIM)
