@@ -83,7 +83,9 @@ class Trainer:
         self.steps_per_iter = int(self.train_cfg["num_steps_per_env"])
         self.iteration_hooks: list[Callable[[int], None]] = []  # called with the finished iteration index
         self.metrics = IterationMetrics(env.cfg.terrain_grid.num_rows, weighted=env.terrain is not None)
-        self.runner = OnPolicyRunner(env, self._fresh_train_cfg(), log_dir=str(self.run_dir), device=str(env.device))
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        with (self.run_dir / "train.log").open("a") as log, contextlib.redirect_stdout(log):  # RSL-RL's prints
+            self.runner = OnPolicyRunner(env, self._fresh_train_cfg(), log_dir=str(self.run_dir), device=str(env.device))
         self.start_iteration = 0
         self.wall_time_offset = 0.0
         self.env_steps_offset = 0

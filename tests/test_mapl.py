@@ -1,0 +1,91 @@
+"""The MAPL loop end to end on tiny settings: scheduling, run folder, kill -9 and resume."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+import torch
+
+from mapl.cli import main
+from mapl.prefs.store import LabelStore
+
+TINY = [
+    "--method", "mapl", "--num-envs", "32", "--seed", "3", "--no-progress",
+    "--set", "train.num_steps_per_env=8", "--set", "train.actor.hidden_dims=[32,32]",
+    "--set", "train.critic.hidden_dims=[32,32]", "--set", "env.physics.num_threads=1",
+    "--set", "mapl.initial_trajectories=64", "--set", "mapl.initial_pairs=40",
+    "--set", "mapl.pairs_per_update=20", "--set", "mapl.buffer_size=200",
+    "--set", "mapl.horizon=12", "--set", "mapl.scorer_train.epochs=2",
+    "--set", "mapl.scorer={embed_dim: 16, num_heads: 2, ff_dim: 32}",
+    "--update-every", "2",
+]
+
+
+def logged_iterations(run):
+    with (run / "metrics.csv").open() as fh:
+        return [int(r["iteration"]) for r in csv.DictReader(fh)]
+
+
+def label_count(run):
+    with LabelStore.open(run / "labels.sqlite") as store:
+        return store.counts()
+
+
+def test_mapl_run_schedules_scorer_updates_and_resumes(tmp_path):
+    run = tmp_path / "mapl"
+    assert main(["train", "--iterations", "3", "--out", str(run), *TINY]) == 0
+    state = json.loads((run / "mapl_state.json").read_text())
+    # initial round 0, then one update after iteration 1 (every 2 iterations): iterations 0, 1 | 2
+    assert state == {"round": 1, "round_done": True, "iteration": 1, "last_update_iteration": 1}
+    assert logged_iterations(run) == [0, 1, 2]
+    for name in ("config.yaml", "labels.sqlite", "trajectories.npz", "checkpoints/scorer.pt", "checkpoints/latest.pt"):
+        assert (run / name).is_file(), name
+    counts = label_count(run)
+    assert counts["pairs"] == 40 + 20
+
+    assert main(["train", "--resume", "--iterations", "3", "--out", str(run), "--no-progress"]) == 0
+    assert logged_iterations(run) == [0, 1, 2, 3, 4, 5]  # learn() called again: no duplicate numbers
+    state = json.loads((run / "mapl_state.json").read_text())
+    assert state["round"] == 3 and state["last_update_iteration"] == 5  # updates after iterations 3 and 5
+    assert label_count(run)["pairs"] == 40 + 20 + 20 + 20
+    cfg = (run / "config.yaml").read_text()
+    assert "teacher" in cfg and "api_key" not in cfg.lower()
+
+
+@pytest.mark.slow
+def test_kill_minus_nine_then_resume_relabels_nothing(tmp_path):
+    run = tmp_path / "killed"
+    cmd = [sys.executable, "-m", "mapl.cli", "train", "--iterations", "40", "--out", str(run), *TINY]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env={**os.environ})
+    deadline = time.time() + 120
+    while time.time() < deadline:  # wait until a few iterations and at least one scorer update are done
+        state_file = run / "mapl_state.json"
+        if state_file.is_file() and json.loads(state_file.read_text())["round"] >= 2 and (run / "metrics.csv").is_file():
+            if len(logged_iterations(run)) >= 5:
+                break
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    before = label_count(run)
+    done = logged_iterations(run)
+    ckpt_iter = torch.load(run / "checkpoints" / "latest.pt", weights_only=True)["iter"]
+    assert ckpt_iter >= done[-1] - 1  # at most the iteration in flight is lost
+
+    assert main(["train", "--resume", "--iterations", "2", "--out", str(run), "--no-progress"]) == 0
+    after = label_count(run)
+    iters = logged_iterations(run)
+    assert iters == list(range(len(iters)))  # contiguous, nothing repeated
+    assert iters[-1] == ckpt_iter + 2
+    # nothing re-labelled: every stored reply and label of the first process is still there, none asked again
+    assert after["replies"] >= before["replies"] and after["labels"] >= before["labels"]
+    with LabelStore.open(run / "labels.sqlite") as store:
+        rows = store.labels()
+    keys = [(r["pair_id"], r["objective"]) for r in rows]
+    assert len(keys) == len(set(keys))
