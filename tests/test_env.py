@@ -10,10 +10,9 @@ import torch
 
 import mapl
 from mapl.sim import state_record as sr
-from mapl.sim.config import DEFAULT_JOINT_ANGLES
+from mapl.sim.config import DEFAULT_JOINT_ANGLES, PhysicsConfig
 from mapl.sim.locomotion import ST_QPOS
 from mapl.sim.scene import build_model
-from mapl.sim.config import PhysicsConfig
 
 QUIET = {
     "noise": {"enabled": False},
@@ -133,7 +132,14 @@ def test_height_scan_on_uneven_terrain():
     obs = env.get_observations()
     assert obs["policy"].shape == (2, 48 + 187) and obs["critic"].shape == (2, 48 + 187)
     heights = obs["critic"][:, 48:].numpy()
-    expected = np.clip(env.base_pos[:, 2:3] - 0.5 - env.terrain.sample_heights(env.base_pos[:, :2], env.yaw, env.scan_points), -1, 1) * 5
+    expected = (
+        np.clip(
+            env.base_pos[:, 2:3] - 0.5 - env.terrain.sample_heights(env.base_pos[:, :2], env.yaw, env.scan_points),
+            -1,
+            1,
+        )
+        * 5
+    )
     np.testing.assert_allclose(heights, expected, atol=1e-5)
     assert mapl.make_vec_env("plane", 1, physics={"num_threads": 1}).num_obs == 48
 
@@ -148,7 +154,7 @@ def test_noise_only_on_policy_group():
 
 def test_time_out_auto_reset_and_terminal_observation():
     env = quiet_env(n=3, episode_length_s=0.2)  # 10 policy steps
-    for i in range(9):
+    for _ in range(9):
         _, _, dones, extras = env.step(torch.zeros(3, 12))
         assert not dones.any()
     before = env.base_pos.copy()

@@ -17,14 +17,37 @@ from mapl.cli import main
 from mapl.prefs.store import LabelStore
 
 TINY = [
-    "--method", "mapl", "--num-envs", "32", "--seed", "3", "--no-progress",
-    "--set", "train.num_steps_per_env=8", "--set", "train.actor.hidden_dims=[32,32]",
-    "--set", "train.critic.hidden_dims=[32,32]", "--set", "env.physics.num_threads=1",
-    "--set", "mapl.initial_trajectories=64", "--set", "mapl.initial_pairs=40",
-    "--set", "mapl.pairs_per_update=20", "--set", "mapl.buffer_size=200",
-    "--set", "mapl.horizon=12", "--set", "mapl.scorer_train.epochs=2",
-    "--set", "mapl.scorer={embed_dim: 16, num_heads: 2, ff_dim: 32}",
-    "--update-every", "2",
+    "--method",
+    "mapl",
+    "--num-envs",
+    "32",
+    "--seed",
+    "3",
+    "--no-progress",
+    "--set",
+    "train.num_steps_per_env=8",
+    "--set",
+    "train.actor.hidden_dims=[32,32]",
+    "--set",
+    "train.critic.hidden_dims=[32,32]",
+    "--set",
+    "env.physics.num_threads=1",
+    "--set",
+    "mapl.initial_trajectories=64",
+    "--set",
+    "mapl.initial_pairs=40",
+    "--set",
+    "mapl.pairs_per_update=20",
+    "--set",
+    "mapl.buffer_size=200",
+    "--set",
+    "mapl.horizon=12",
+    "--set",
+    "mapl.scorer_train.epochs=2",
+    "--set",
+    "mapl.scorer={embed_dim: 16, num_heads: 2, ff_dim: 32}",
+    "--update-every",
+    "2",
 ]
 
 
@@ -67,7 +90,11 @@ def test_kill_minus_nine_then_resume_relabels_nothing(tmp_path):
     deadline = time.time() + 120
     while time.time() < deadline:  # wait until a few iterations and at least one scorer update are done
         state_file = run / "mapl_state.json"
-        if state_file.is_file() and json.loads(state_file.read_text())["round"] >= 2 and (run / "metrics.csv").is_file():
+        if (
+            state_file.is_file()
+            and json.loads(state_file.read_text())["round"] >= 2
+            and (run / "metrics.csv").is_file()
+        ):
             if len(logged_iterations(run)) >= 5:
                 break
         time.sleep(0.2)

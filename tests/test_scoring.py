@@ -92,7 +92,9 @@ def test_head_normalisation_and_lambda_weighting():
 def fake_record(n, episode_step, rng):
     rec = sr.empty_record(n)
     for name, (shape, dtype, _) in sr.FIELDS.items():
-        rec[name][:] = rng.normal(size=(n, *shape)) if np.issubdtype(dtype, np.floating) else rng.integers(0, 2, (n, *shape))
+        rec[name][:] = (
+            rng.normal(size=(n, *shape)) if np.issubdtype(dtype, np.floating) else rng.integers(0, 2, (n, *shape))
+        )
     rec["episode_step"][:] = episode_step
     return rec
 

@@ -194,8 +194,7 @@ def test_same_seed_same_terrain():
 def _mujoco_surface(t: Terrain, xy: np.ndarray) -> np.ndarray:
     spec = t.hfield_spec()
     xml = (
-        f"<mujoco><asset>{spec.asset_xml('terrain')}</asset>"
-        f"<worldbody>{spec.geom_xml('terrain')}</worldbody></mujoco>"
+        f"<mujoco><asset>{spec.asset_xml('terrain')}</asset><worldbody>{spec.geom_xml('terrain')}</worldbody></mujoco>"
     )
     model = mujoco.MjModel.from_xml_string(xml)
     t.write_hfield_data(model, mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_HFIELD, "terrain"), spec)

@@ -11,9 +11,19 @@ import torch
 from mapl.cli import main
 
 SMALL = [
-    "--num-envs", "32", "--seed", "1", "--no-progress",
-    "--set", "train.num_steps_per_env=8", "--set", "train.actor.hidden_dims=[32,32]",
-    "--set", "train.critic.hidden_dims=[32,32]", "--set", "env.physics.num_threads=1",
+    "--num-envs",
+    "32",
+    "--seed",
+    "1",
+    "--no-progress",
+    "--set",
+    "train.num_steps_per_env=8",
+    "--set",
+    "train.actor.hidden_dims=[32,32]",
+    "--set",
+    "train.critic.hidden_dims=[32,32]",
+    "--set",
+    "env.physics.num_threads=1",
 ]
 
 
@@ -24,7 +34,9 @@ def iterations_logged(run):
 
 def test_train_writes_checkpoint_and_resume_continues(tmp_path, capsys):
     run = tmp_path / "run"
-    assert main(["train", "--method", "expert", "--terrain", "plane", "--iterations", "2", "--out", str(run), *SMALL]) == 0
+    assert (
+        main(["train", "--method", "expert", "--terrain", "plane", "--iterations", "2", "--out", str(run), *SMALL]) == 0
+    )
     out = capsys.readouterr().out
     assert "lin_vel_tracking" in out and str(run) in out
     assert (run / "config.yaml").is_file() and (run / "checkpoints" / "latest.pt").is_file()
@@ -51,8 +63,20 @@ def test_train_writes_checkpoint_and_resume_continues(tmp_path, capsys):
 
 def test_train_on_uneven_terrain_logs_curriculum(tmp_path):
     run = tmp_path / "stairs"
-    args = ["train", "--terrain", "stairs", "--iterations", "1", "--out", str(run), *SMALL,
-            "--set", "env.terrain_grid.num_cols=2", "--set", "env.terrain_grid.border_size=5"]
+    args = [
+        "train",
+        "--terrain",
+        "stairs",
+        "--iterations",
+        "1",
+        "--out",
+        str(run),
+        *SMALL,
+        "--set",
+        "env.terrain_grid.num_cols=2",
+        "--set",
+        "env.terrain_grid.border_size=5",
+    ]
     assert main(args) == 0
     summary = json.loads((run / "summary.json").read_text())
     assert 0.0 <= summary["lin_vel_tracking_weighted"] <= summary["lin_vel_tracking"] <= 1.0
@@ -64,7 +88,11 @@ def test_train_on_uneven_terrain_logs_curriculum(tmp_path):
         (["train", "--terrain", "lava"], "invalid choice"),
         (["train", "--set", "env.nosie.enabled=false", "--iterations", "0"], "unknown config key"),
         (["train", "--set", "oops", "--iterations", "0"], "bad --set"),
-        (["train", "--device", "cuda:7", "--iterations", "0"], "CUDA is not available"),
+        pytest.param(
+            ["train", "--device", "cuda:7", "--iterations", "0"],
+            "CUDA is not available",
+            marks=pytest.mark.skipif(torch.cuda.is_available(), reason="needs a machine without CUDA"),
+        ),
         (["eval", "/nonexistent/run"], "not found"),
     ],
 )

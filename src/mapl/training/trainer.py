@@ -85,7 +85,9 @@ class Trainer:
         self.metrics = IterationMetrics(env.cfg.terrain_grid.num_rows, weighted=env.terrain is not None)
         self.run_dir.mkdir(parents=True, exist_ok=True)
         with (self.run_dir / "train.log").open("a") as log, contextlib.redirect_stdout(log):  # RSL-RL's prints
-            self.runner = OnPolicyRunner(env, self._fresh_train_cfg(), log_dir=str(self.run_dir), device=str(env.device))
+            self.runner = OnPolicyRunner(
+                env, self._fresh_train_cfg(), log_dir=str(self.run_dir), device=str(env.device)
+            )
         self.start_iteration = 0
         self.wall_time_offset = 0.0
         self.env_steps_offset = 0

@@ -1,0 +1,64 @@
+"""Cost of the learned reward in the env step, at 1024 envs: expert reward alone vs learned reward replacing it.
+
+    python benchmarks/bench_learned_reward.py --num-envs 1024 --steps 100
+
+The learned reward runs the scorer once per env per step (``score_states``) on the live state features. Two
+scorer sizes: the paper's (embedding 256, feed-forward 512) and the CPU preset's (128, 256). Interleaved
+repeats, median reported.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+import torch
+
+import mapl
+from mapl.rewards.learned import LAMBDA_PRESETS, LearnedReward, resolve_lambdas
+from mapl.scoring.features import STATE_DIM
+from mapl.scoring.model import PreferenceScorer, ScorerConfig
+
+
+def step_time(env, steps: int) -> float:
+    gen = torch.Generator().manual_seed(0)
+    start = time.perf_counter()
+    for _ in range(steps):
+        env.step(torch.rand(env.num_envs, 12, generator=gen) * 2 - 1)
+    return (time.perf_counter() - start) / steps
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--num-envs", type=int, default=1024)
+    parser.add_argument("--steps", type=int, default=100)
+    parser.add_argument("--repeats", type=int, default=3)
+    args = parser.parse_args()
+    env = mapl.make_vec_env("plane", args.num_envs, seed=0)
+    sizes = {"paper (256/512)": {}, "cpu preset (128/256)": {"embed_dim": 128, "ff_dim": 256}}
+    rewards = {}
+    for name, arch in sizes.items():
+        scorer = PreferenceScorer(ScorerConfig(input_dim=STATE_DIM, **arch))
+        scorer.normalise_heads(torch.randn(4096, STATE_DIM))
+        lam = resolve_lambdas(scorer.objectives, LAMBDA_PRESETS["plane"])
+        rewards[name] = LearnedReward(scorer, lam, args.num_envs, interval=10)
+    step_time(env, 10)
+    times: dict[str, list[float]] = {"expert": [], **{k: [] for k in rewards}}
+    for _ in range(args.repeats):
+        env.reward_override = None
+        times["expert"].append(step_time(env, args.steps))
+        for name, reward in rewards.items():
+            env.reward_override = reward
+            times[name].append(step_time(env, args.steps))
+    base = float(np.median(times["expert"]))
+    out = {"num_envs": args.num_envs, "expert_step_ms": round(base * 1e3, 2)}
+    for name in rewards:
+        t = float(np.median(times[name]))
+        out[name] = {"step_ms": round(t * 1e3, 2), "added_percent": round(100 * (t - base) / base, 1)}
+    print(json.dumps(out))
+
+
+if __name__ == "__main__":
+    main()

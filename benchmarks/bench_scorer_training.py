@@ -1,0 +1,53 @@
+"""Scorer training time: 500 labelled pairs, 80 epochs, batch 32 (the paper's settings), on this CPU.
+
+    python benchmarks/bench_scorer_training.py               # paper-size scorer (256 / 512)
+    python benchmarks/bench_scorer_training.py --cpu-preset  # the CPU preset's (128 / 256)
+
+Pairs are synthetic (random state features with a known preference rule); the cost does not depend on it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+import torch
+
+from mapl.scoring.features import STATE_DIM
+from mapl.scoring.model import PreferenceScorer, ScorerConfig
+from mapl.scoring.train import PairData, ScorerTrainConfig, train_scorer
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--pairs", type=int, default=500)
+    parser.add_argument("--epochs", type=int, default=80)
+    parser.add_argument("--cpu-preset", action="store_true")
+    args = parser.parse_args()
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(args.pairs, 2, 6, STATE_DIM)).astype(np.float32)
+    f = -np.abs(x[..., 0]).sum(-1)
+    y = np.repeat((f[:, 1] > f[:, 0]).astype(np.float32)[:, None], 3, axis=1)
+    arch = {"embed_dim": 128, "ff_dim": 256} if args.cpu_preset else {}
+    model = PreferenceScorer(ScorerConfig(input_dim=STATE_DIM, **arch))
+    start = time.perf_counter()
+    result = train_scorer(model, PairData(x, y), ScorerTrainConfig(epochs=args.epochs))
+    elapsed = time.perf_counter() - start
+    print(
+        json.dumps(
+            {
+                "pairs": args.pairs,
+                "epochs": args.epochs,
+                "scorer": "cpu preset" if args.cpu_preset else "paper",
+                "seconds": round(elapsed, 1),
+                "torch_threads": torch.get_num_threads(),
+                "held_out_accuracy": result["val_accuracy"],
+            }
+        )
+    )
+
+
+if __name__ == "__main__":
+    main()
