@@ -8,6 +8,7 @@ RSL-RL's runner has no callbacks, so the trainer hooks into the env's step: the 
 from __future__ import annotations
 
 import contextlib
+import copy
 import csv
 import random
 import time
@@ -97,11 +98,6 @@ class Trainer:
         self._learning = False
         self._faults_at_iter_start = env.fault_count
         env.step_hooks.append(self._on_step)
-
-    def _fresh_train_cfg(self) -> dict[str, Any]:
-        import copy
-
-        return copy.deepcopy(self.train_cfg)
 
     # ---------------------------------------------------------------------------------------- resume
     def _resume(self) -> None:
