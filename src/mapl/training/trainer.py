@@ -87,7 +87,7 @@ class Trainer:
         self.run_dir.mkdir(parents=True, exist_ok=True)
         with (self.run_dir / "train.log").open("a") as log, contextlib.redirect_stdout(log):  # RSL-RL's prints
             self.runner = OnPolicyRunner(
-                env, self._fresh_train_cfg(), log_dir=str(self.run_dir), device=str(env.device)
+                env, copy.deepcopy(self.train_cfg), log_dir=str(self.run_dir), device=str(env.device)
             )
         self.start_iteration = 0
         self.wall_time_offset = 0.0
