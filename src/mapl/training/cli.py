@@ -12,6 +12,7 @@ import yaml
 
 from mapl.errors import ConfigError, MaplError
 from mapl.sim.config import TERRAINS
+from mapl.training.ppo_config import deep_merge
 
 METHODS = ("expert", "mapl")
 
@@ -35,6 +36,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its latest checkpoint")
     p.add_argument("--preset", choices=("cpu", "paper"), default="cpu", help="PPO preset (docs/training.md)")
     p.add_argument("--device", default="cpu", help="torch device for the policy and tensors")
+    p.add_argument(
+        "--threads",
+        type=int,
+        default=None,
+        help="CPU threads for torch and for MuJoCo's rollout pool (default: torch's choice, 2 for MuJoCo); "
+        "give each of several concurrent runs its share of the cores, or they slow each other down",
+    )
     p.add_argument("--config", type=Path, default=None, help="YAML file with 'env:' and 'train:' overrides")
     p.add_argument(
         "--set",
@@ -97,15 +105,6 @@ def load_config_file(path: Path | None) -> dict[str, dict[str, Any]]:
     return {"env": data.get("env") or {}, "train": data.get("train") or {}, "mapl": data.get("mapl") or {}}
 
 
-def _deep_merge(base: dict, extra: dict) -> dict:
-    for key, value in extra.items():
-        if isinstance(value, dict) and isinstance(base.get(key), dict):
-            _deep_merge(base[key], value)
-        else:
-            base[key] = value
-    return base
-
-
 def build_run_config(args: argparse.Namespace) -> dict[str, Any]:
     """The resolved config of a new run from the command line (validated by building the env config)."""
     from mapl.sim.config import make_env_config
@@ -114,8 +113,8 @@ def build_run_config(args: argparse.Namespace) -> dict[str, Any]:
 
     file_cfg = load_config_file(args.config)
     cli_cfg = parse_overrides(args.overrides)
-    env_over = _deep_merge(file_cfg["env"], cli_cfg["env"])
-    train_over = _deep_merge(file_cfg["train"], cli_cfg["train"])
+    env_over = deep_merge(file_cfg["env"], cli_cfg["env"])
+    train_over = deep_merge(file_cfg["train"], cli_cfg["train"])
     num_envs = args.num_envs or env_over.pop("num_envs", None) or preset_num_envs(args.preset)
     env_over.pop("terrain", None)
     env_cfg = make_env_config(args.terrain, int(num_envs), **env_over)
@@ -129,7 +128,7 @@ def build_run_config(args: argparse.Namespace) -> dict[str, Any]:
         "train": train_cfg,
     }
     if args.method == "mapl":
-        config["mapl"] = build_mapl_config(args, _deep_merge(file_cfg["mapl"], cli_cfg["mapl"]))
+        config["mapl"] = build_mapl_config(args, deep_merge(file_cfg["mapl"], cli_cfg["mapl"]))
     return config
 
 
@@ -141,7 +140,7 @@ def build_mapl_config(args: argparse.Namespace, overrides: dict[str, Any]) -> di
     from mapl.prefs.cli import _key_values, teacher_settings
 
     data: dict[str, Any] = {"scorer": dict(CPU_SCORER)} if args.preset == "cpu" else {}
-    data = _deep_merge(data, overrides)
+    data = deep_merge(data, overrides)
     flags = {
         "query": args.query,
         "votes": args.votes,
@@ -180,6 +179,11 @@ def run_train(args: argparse.Namespace) -> int:
         rd.save_config(run_dir, config)
     seed_everything(int(config["seed"]))
     env_cfg = rd.env_config_from_dict(config["env"])
+    if args.threads:
+        import torch
+
+        torch.set_num_threads(args.threads)
+        env_cfg.physics.num_threads = args.threads
     env = LocomotionEnv(env_cfg, seed=int(config["seed"]), device=config.get("device", args.device))
     trainer = Trainer(run_dir, config, env, resume=args.resume)
     loop = None

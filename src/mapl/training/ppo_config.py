@@ -52,10 +52,11 @@ PRESETS: dict[str, tuple[int, dict[str, Any]]] = {
 }
 
 
-def _merge(base: dict, extra: dict) -> dict:
+def deep_merge(base: dict, extra: dict) -> dict:
+    """Merge ``extra`` into ``base`` recursively (dicts merge, anything else replaces); returns ``base``."""
     for key, value in extra.items():
         if isinstance(value, dict) and isinstance(base.get(key), dict):
-            _merge(base[key], value)
+            deep_merge(base[key], value)
         else:
             base[key] = value
     return base
@@ -66,8 +67,8 @@ def make_train_config(preset: str = "cpu", **overrides: Any) -> dict[str, Any]:
     if preset not in PRESETS:
         raise ConfigError(f"unknown PPO preset {preset!r}: choose one of {', '.join(PRESETS)}")
     cfg = copy.deepcopy(_BASE)
-    _merge(cfg, copy.deepcopy(PRESETS[preset][1]))
-    return _merge(cfg, copy.deepcopy(overrides))
+    deep_merge(cfg, copy.deepcopy(PRESETS[preset][1]))
+    return deep_merge(cfg, copy.deepcopy(overrides))
 
 
 def preset_num_envs(preset: str) -> int:
