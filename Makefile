@@ -16,8 +16,11 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
+# A short MAPL run on the plane with the offline rule teacher (no network): the whole loop in a few minutes.
 demo: $(STAMP)
-	$(BIN)/mapl train --method expert --terrain plane --iterations 40 --seed 0 --out runs/demo-expert-plane $(if $(RESUME),--resume,)
+	$(if $(RESUME),,rm -rf runs/demo-mapl-plane)
+	$(BIN)/mapl train --method mapl --terrain plane --teacher rules --iterations 30 --update-every 10 \
+		--seed 0 --out runs/demo-mapl-plane $(if $(RESUME),--resume,)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest
