@@ -44,9 +44,9 @@ def synthetic_pairs(n, rng, d=STATE_DIM, m=6):
 
 def test_scorer_learns_a_known_preference_function():
     rng = np.random.default_rng(0)
-    train, test = synthetic_pairs(800, rng), synthetic_pairs(300, rng)
+    train, test = synthetic_pairs(2000, rng), synthetic_pairs(300, rng)
     model = PreferenceScorer(ScorerConfig(objectives=["a", "b"], **SMALL))
-    cfg = ScorerTrainConfig(epochs=25, lr_schedule=[(2e-3, 25)], val_fraction=0.1)
+    cfg = ScorerTrainConfig(epochs=15, batch_size=64, lr_schedule=[(2e-3, 10), (5e-4, 15)], val_fraction=0.1)
     result = train_scorer(model, train, cfg)
     acc = pair_accuracy(model, test)
     assert acc["a"] >= 0.9 and acc["b"] >= 0.9, acc

@@ -62,6 +62,8 @@ class MaplConfig:
     update_every: int = 100  # T_P, in PPO iterations
     pairs_per_update: int = 500
     max_training_pairs: int = 1000  # the scorer trains on the newest labelled pairs
+    pair_sampling: str = "matched"  # "matched": partners with similar commands; "random": any two trajectories
+    match_neighbours: int = 10
     scorer_update: str = "retrain"  # or "finetune"
     reward_mode: str = "potential"  # or "score" (the paper's ablation)
     reward_scale: float = 1.0
@@ -69,6 +71,8 @@ class MaplConfig:
     scorer_train: dict[str, Any] = field(default_factory=dict)  # ScorerTrainConfig overrides
 
     def __post_init__(self) -> None:
+        if self.pair_sampling not in ("matched", "random"):
+            raise ConfigError(f"pair_sampling must be 'matched' or 'random', got {self.pair_sampling!r}")
         if self.scorer_update not in ("retrain", "finetune"):
             raise ConfigError(f"scorer_update must be 'retrain' or 'finetune', got {self.scorer_update!r}")
         for name in ("votes", "horizon", "states", "buffer_size", "initial_trajectories", "initial_pairs",
@@ -174,7 +178,7 @@ class MaplLoop:
             rnd = self.state["round"] + 1
             self.buffer.save(self.run_dir / BUFFER_FILE)
             n = self.cfg.initial_pairs if initial else self.cfg.pairs_per_update
-            pairs = self.buffer.sample_pairs(n, self.rng)
+            pairs = self._sample_pairs(n)
             self.store.add_trajectories(self.buffer.get(np.unique(pairs)), source=f"round {rnd}")
             pair_ids = self.store.add_pairs(pairs[:, 0], pairs[:, 1], round=rnd)
             self.state = {"round": rnd, "round_done": False, "iteration": iteration,
@@ -188,6 +192,22 @@ class MaplLoop:
         self.last_round = {"round": rnd, "pairs": int(len(pair_ids)), "labels": summary.as_dict(), **result}
         self._log_round(iteration, summary)
         return self.last_round
+
+    def _sample_pairs(self, n: int) -> np.ndarray:
+        """(n, 2) trajectory ids. "matched": each anchor's partner is one of its nearest neighbours in mean
+        command, so a preference reflects the robot's behaviour rather than the (uncontrollable) command: with
+        random pairs of an initial policy that barely moves, "better tracking" just means "smaller command"."""
+        if self.cfg.pair_sampling == "random":
+            return self.buffer.sample_pairs(n, self.rng)
+        batch = self.buffer.all()
+        cmd = batch.features["commands"].mean(axis=1)  # (N, 3)
+        k = min(self.cfg.match_neighbours, len(batch) - 1)
+        anchors = self.rng.integers(0, len(batch), size=n)
+        dist = np.linalg.norm(cmd[anchors, None, :] - cmd[None, :, :], axis=2)
+        dist[np.arange(n), anchors] = np.inf
+        nearest = np.argpartition(dist, k - 1, axis=1)[:, :k]
+        partner = nearest[np.arange(n), self.rng.integers(0, k, size=n)]
+        return np.stack([batch.ids[anchors], batch.ids[partner]], axis=1)
 
     def _training_pairs(self) -> PairData:
         data = self.store.preference_data(self.label_names, query=self.queries[0].name if len(self.queries) == 1

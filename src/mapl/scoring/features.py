@@ -1,7 +1,10 @@
 """The scorer's per-state input vector, built the same way from downsampled trajectories (training) and
 from the env's live state record (policy time).
 
-A state is the concatenation of every trajectory feature in ``prefs.features.FEATURES`` order. Sampled
+A state is the concatenation of every trajectory feature in ``prefs.features.FEATURES`` order, followed by
+three derived numbers, the tracking errors (commanded minus actual vx, vy and yaw rate). The teacher sees
+commands and velocities separately; giving the scorer their difference as well lets a small network express
+"close to the command" without first learning a subtraction from a few hundred noisy pairs. Sampled
 features are the state's own values; summed features (action change, stumbles, collisions) are the sum over
 the ``interval`` steps ending at the state, which is what a downsampled trajectory state carries (H / M
 steps per interval). At policy time those sums run over a trailing window inside the current episode.
@@ -16,14 +19,19 @@ import numpy as np
 from mapl.prefs.features import FEATURES
 
 FEATURE_ORDER: tuple[str, ...] = tuple(FEATURES)
-STATE_DIM = sum(f.width for f in FEATURES.values())
+DERIVED = ("err_vx", "err_vy", "err_yaw")  # commands - (lin_vel_xy, yaw_rate)
+BASE_DIM = sum(f.width for f in FEATURES.values())
+STATE_DIM = BASE_DIM + len(DERIVED)
 SUMMED = tuple(name for name, f in FEATURES.items() if f.reduce == "sum")
 assert all(FEATURES[name].width == 1 for name in SUMMED), "summed features are scalars"
 
 
 def stack_features(features: Mapping[str, np.ndarray]) -> np.ndarray:
     """Per-feature arrays (..., M, width) -> state vectors (..., M, STATE_DIM) float32."""
-    return np.concatenate([np.asarray(features[name], dtype=np.float32) for name in FEATURE_ORDER], axis=-1)
+    parts = [np.asarray(features[name], dtype=np.float32) for name in FEATURE_ORDER]
+    cmd = np.asarray(features["commands"], dtype=np.float32)
+    vel = np.concatenate([features["lin_vel_xy"], features["yaw_rate"]], axis=-1).astype(np.float32)
+    return np.concatenate([*parts, cmd - vel], axis=-1)
 
 
 class LiveStateFeatures:
@@ -57,4 +65,6 @@ class LiveStateFeatures:
                 continue
             col += 1
         self.ptr = (self.ptr + 1) % self.interval
+        self.out[:, BASE_DIM : BASE_DIM + 2] = record["commands"][:, :2] - record["base_lin_vel"][:, :2]
+        self.out[:, BASE_DIM + 2] = record["commands"][:, 2] - record["base_ang_vel"][:, 2]
         return self.out

@@ -21,12 +21,14 @@ from dataclasses import asdict, dataclass, field
 import torch
 from torch import nn
 
+from mapl.scoring.features import STATE_DIM
+
 
 @dataclass
 class ScorerConfig:
     """Architecture (paper appendix: embedding 256, 2 layers, 4 heads, feed-forward 512, dropout 0.1)."""
 
-    input_dim: int = 19
+    input_dim: int = STATE_DIM
     objectives: list[str] = field(default_factory=lambda: ["velocity", "stability", "smoothness"])
     embed_dim: int = 256
     num_layers: int = 2
