@@ -16,22 +16,14 @@ import torch
 from mapl.cli import main
 from mapl.prefs.store import LabelStore
 
+from .tiny_runs import TINY_PPO
+
 TINY = [
+    *TINY_PPO,
     "--method",
     "mapl",
-    "--num-envs",
-    "32",
     "--seed",
     "3",
-    "--no-progress",
-    "--set",
-    "train.num_steps_per_env=8",
-    "--set",
-    "train.actor.hidden_dims=[32,32]",
-    "--set",
-    "train.critic.hidden_dims=[32,32]",
-    "--set",
-    "env.physics.num_threads=1",
     "--set",
     "mapl.initial_trajectories=64",
     "--set",

@@ -10,21 +10,9 @@ import torch
 
 from mapl.cli import main
 
-SMALL = [
-    "--num-envs",
-    "32",
-    "--seed",
-    "1",
-    "--no-progress",
-    "--set",
-    "train.num_steps_per_env=8",
-    "--set",
-    "train.actor.hidden_dims=[32,32]",
-    "--set",
-    "train.critic.hidden_dims=[32,32]",
-    "--set",
-    "env.physics.num_threads=1",
-]
+from .tiny_runs import TINY_PPO
+
+SMALL = [*TINY_PPO, "--seed", "1"]
 
 
 def iterations_logged(run):

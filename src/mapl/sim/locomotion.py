@@ -17,6 +17,7 @@ whole batch. Legged Gym's task conventions throughout (see docs/environment.md).
 
 from __future__ import annotations
 
+import copy
 import math
 from typing import Any
 
@@ -88,7 +89,7 @@ class LocomotionEnv(VecEnv):
         frictions = self.rng.uniform(*dr.friction_range, size=num_models) if dr.randomize_friction else [1.0]
         self.model_pool = []
         for mu in frictions:
-            model = base_model if not self.model_pool else _copy_model(base_model)
+            model = base_model if not self.model_pool else copy.copy(base_model)
             set_ground_friction(model, float(mu))
             self.model_pool.append(model)
         self.pool_friction = np.asarray(frictions, dtype=np.float64)
@@ -464,13 +465,8 @@ class LocomotionEnv(VecEnv):
         self.state[np.asarray(env_ids), ST_QVEL] = np.nan
 
     def close(self) -> None:
-        self.rollout.close() if hasattr(self.rollout, "close") else None
-
-
-def _copy_model(model: mujoco.MjModel) -> mujoco.MjModel:
-    import copy
-
-    return copy.copy(model)
+        """Stop the rollout thread pool."""
+        self.rollout.close()
 
 
 def make_vec_env(terrain: str, num_envs: int, seed: int = 0, device: str = "cpu", **overrides: Any) -> LocomotionEnv:
