@@ -115,7 +115,7 @@ def test_potential_difference_telescopes_and_is_zero_across_resets():
         env = FakeEnv(fake_record(2, np.array([s0, s1]), rng))
         r = reward(env)
         rewards.append(r)
-        sigmas.append(reward.prev.copy())
+        sigmas.append(reward.last_sigma.copy())
     rewards, sigmas = np.array(rewards), np.array(sigmas)
     assert rewards[0, 0] == 0.0 and rewards[0, 1] == 0.0  # first step of an episode
     assert rewards[4, 1] == 0.0  # first step after env 1's reset: no difference across the boundary
@@ -123,7 +123,7 @@ def test_potential_difference_telescopes_and_is_zero_across_resets():
     np.testing.assert_allclose(rewards[5:, 1].sum(), sigmas[-1, 1] - sigmas[4, 1], rtol=1e-5, atol=1e-6)
     score_mode = LearnedReward(model, np.array([1.5, 1.0, 0.1], np.float32), 2, 3, mode="score")
     r = score_mode(FakeEnv(fake_record(2, np.array([1, 1]), rng)))
-    np.testing.assert_allclose(r, score_mode.prev)  # the ablation: sigma(s_t) itself
+    np.testing.assert_allclose(r, score_mode.last_sigma)  # the ablation: sigma(s_t) itself
 
 
 def test_live_features_sum_a_trailing_window_within_the_episode():

@@ -188,18 +188,22 @@ class LLMTeacher:
             raise TeacherError(f"http_{status}", self._scrub(str(exc))[:300])
         raise TeacherError("bad_response", self._scrub(f"{type(exc).__name__}: {exc}")[:300])
 
-    def _kwargs(self, request: Request) -> dict:
+    def _kwargs(self, messages: Sequence[dict[str, str]], tag: str) -> dict:
         c = self.config
-        kw: dict = {"model": c.model, "messages": list(request.prompt.messages)}
+        kw: dict = {"model": c.model, "messages": list(messages)}
         for key in ("temperature", "max_completion_tokens", "reasoning_effort"):
             if getattr(c, key) is not None:
                 kw[key] = getattr(c, key)
         # lets a server (or a test) tell the K samples of one prompt apart; ignored by real endpoints
-        kw["extra_headers"] = {"X-Mapl-Request": f"{request.prompt.hash}:{request.sample}"}
+        kw["extra_headers"] = {"X-Mapl-Request": tag}
         return kw
 
     def ask(self, request: Request) -> Reply:
-        kwargs = self._kwargs(request)
+        return self.chat(request.prompt.messages, f"{request.prompt.hash}:{request.sample}")
+
+    def chat(self, messages: Sequence[dict[str, str]], tag: str = "") -> Reply:
+        """One chat completion, with this teacher's retries, backoff, budget and accounting."""
+        kwargs = self._kwargs(messages, tag)
         for attempt in range(self.config.max_retries + 1):
             self._take_budget()
             try:

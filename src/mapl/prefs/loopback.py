@@ -7,6 +7,9 @@ one scripted behaviour per request, to exercise the client's retries and the par
 ``ok``, ``slow:SECONDS``, ``429:RETRY_AFTER``, ``500``, ``503``, ``401``, ``drop`` (close the connection
 without a response), ``fence``, ``prose``, ``trailing_comma``, ``truncate``, ``short``, ``bad_value``,
 ``garbage``, ``empty``.
+
+``say(text, ...)`` queues literal reply texts (for example reward code for the LLM Reward method): each of
+the next requests is answered with the next one, and the last one is repeated once the queue is empty.
 """
 
 from __future__ import annotations
@@ -78,6 +81,9 @@ class LoopbackLLM:
         self.counts: Counter[str] = Counter()
         self.answered: Counter[str] = Counter()  # X-Mapl-Request key -> 200 responses written
         self._script: deque[str] = deque()
+        self._literal: deque[str] = deque()
+        self.last_literal: str | None = None
+        self.bodies: list[dict] = []  # request bodies answered with literal texts, in order
         self._lock = threading.Lock()
         self._httpd: ThreadingHTTPServer | None = None
 
@@ -93,6 +99,19 @@ class LoopbackLLM:
         """Behaviours for the next requests, in order; afterwards requests are answered normally."""
         with self._lock:
             self._script.extend(behaviours)
+
+    def say(self, *texts: str) -> None:
+        """Literal reply texts for the next requests, in order (the last is repeated afterwards)."""
+        with self._lock:
+            self._literal.extend(texts)
+
+    def _literal_reply(self, body: dict) -> str | None:
+        with self._lock:
+            if self._literal:
+                self.last_literal = self._literal.popleft()
+            if self.last_literal is not None:
+                self.bodies.append(body)
+            return self.last_literal
 
     def start(self) -> LoopbackLLM:
         handler = type("Handler", (_Handler,), {"owner": self})
@@ -181,7 +200,9 @@ class _Handler(BaseHTTPRequestHandler):
             self._error(int(name), f"loopback says {name}", headers)
             return
         time.sleep(float(arg) if name == "slow" else server.delay)
-        text = server.answer(body, sample)
+        text = server._literal_reply(body)
+        if text is None:
+            text = server.answer(body, sample)
         text = _mangle(text, name if name in OK_BEHAVIOURS else "ok")
         prompt_chars = sum(len(m.get("content") or "") for m in body.get("messages", []))
         payload = {

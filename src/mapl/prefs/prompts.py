@@ -130,7 +130,8 @@ def _field_lines(query: Query, lay: dict[str, object]) -> list[str]:
     return lines
 
 
-def _rule_lines(obj: Objective, lay: dict[str, object]) -> list[str]:
+def rule_lines(obj: Objective, lay: dict[str, object]) -> list[str]:
+    """An objective's decision rules and overall rule, as prompt lines."""
     lines = ["Decision rules"]
     lines += [f"{i}) {obj.text(t, lay)}: {obj.text(x, lay)}" for i, (t, x) in enumerate(obj.rules, 1)]
     if obj.overall:
@@ -183,12 +184,12 @@ def render_system(query: Query, states: int, horizon: int, pairs: int) -> str:
         *_field_lines(query, lay),
     ]
     if query.strategy == "momq":
-        out += ["", *_rule_lines(first, lay)]
+        out += ["", *rule_lines(first, lay)]
     else:
         names = "; ".join(f'"{o.name}": {o.summary}' for o in query.objectives)
         out += ["", f"The trajectories are judged on {len(query.objectives)} objectives: {names}."]
         for obj in query.objectives:
-            out += ["", f'Objective "{obj.name}" - {obj.title}', *_rule_lines(obj, lay)]
+            out += ["", f'Objective "{obj.name}" - {obj.title}', *rule_lines(obj, lay)]
     out += ["", *_answer_lines(query, pairs)]
     return "\n".join(out)
 

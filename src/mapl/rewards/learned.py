@@ -4,9 +4,8 @@ sigma(s_t) = sum_i lambda_i * sigma_i(s_t), each head normalised to zero mean an
 over the states of the trajectory buffer, so lambda is the relative weight of each objective; the reward is
 r_t = sigma(s_t) - sigma(s_{t-1}).
 
-Episode boundaries: the first step of every episode gets r = 0, since its predecessor would be the previous
-episode's last state (the difference would straddle the reset). Within an episode the rewards telescope:
-sum_{t=2..T} r_t = sigma(s_T) - sigma(s_1). With ``mode="score"`` (the paper's ablation) r_t = sigma(s_t).
+Episode boundaries (``potential.PotentialDifference``): the first step of every episode gets r = 0, and so
+does the step after a scorer swap. With ``mode="score"`` (the paper's ablation) r_t = sigma(s_t).
 
 The reward replaces the env's reward completely; the env still computes and logs the expert terms.
 """
@@ -19,6 +18,7 @@ import numpy as np
 import torch
 
 from mapl.errors import ConfigError
+from mapl.rewards.potential import PotentialDifference
 from mapl.scoring.features import LiveStateFeatures
 from mapl.scoring.model import PreferenceScorer
 
@@ -58,14 +58,14 @@ class LearnedReward:
         self.mode = mode
         self.scale = scale
         self.features = LiveStateFeatures(num_envs, interval)
-        self.prev = np.zeros(num_envs, dtype=np.float64)
+        self.difference = PotentialDifference(num_envs)
         self.last_heads = np.zeros((num_envs, len(lambdas)), dtype=np.float32)
-        self._restart = False
+        self.last_sigma = np.zeros(num_envs, dtype=np.float64)
 
     def swap_scorer(self, scorer: PreferenceScorer) -> None:
         """Use a retrained scorer from the next step on (the potential restarts: no cross-model differences)."""
         self.scorer = scorer.eval()
-        self._restart = True
+        self.difference.restart()
 
     def potential(self, states: np.ndarray) -> np.ndarray:
         """sigma(s) (N,) and the normalised per-head scores (N, K) for state vectors (N, D)."""
@@ -78,13 +78,6 @@ class LearnedReward:
     def __call__(self, env) -> np.ndarray:
         record = env.state_record
         sigma = self.potential(self.features(record))
-        if self.mode == "score":
-            reward = sigma
-        else:
-            reward = sigma - self.prev
-            reward[record["episode_step"] == 1] = 0.0
-            if self._restart:
-                reward[:] = 0.0
-                self._restart = False
-        self.prev = sigma
+        self.last_sigma = sigma
+        reward = sigma if self.mode == "score" else self.difference(sigma, record["episode_step"])
         return reward * self.scale

@@ -14,6 +14,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from mapl.errors import ConfigError
 from mapl.scoring.model import PreferenceScorer
 
 
@@ -27,7 +28,12 @@ class ScorerTrainConfig:
     weight_decay: float = 0.0
     val_fraction: float = 0.1
     soft_labels: bool = False
+    label_noise: float = 0.0  # LAPP's epsilon: P = (1 - e) sigmoid(R1 - R0) + e / 2
     seed: int = 0
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.label_noise < 1.0:
+            raise ConfigError(f"scorer_train.label_noise must be in [0, 1), got {self.label_noise}")
 
     def lr_at(self, epoch: int) -> float:
         """Learning rate of ``epoch`` (0-based): the first schedule entry whose end epoch is beyond it."""
@@ -54,15 +60,23 @@ class PairData:
         return self.states.shape[0]
 
 
-def bradley_terry_loss(scores0: torch.Tensor, scores1: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
+def bradley_terry_loss(
+    scores0: torch.Tensor, scores1: torch.Tensor, targets: torch.Tensor, label_noise: float = 0.0
+) -> torch.Tensor:
     """Per-head BT cross-entropy, summed over heads and averaged over labelled pairs.
 
     ``scores0``/``scores1``: per-state scores (B, M, K); ``targets``: P(tau1 better) (B, K), NaN = no label.
+    ``label_noise`` e models a teacher that answers at random with probability e (LAPP):
+    P(tau1 better) = (1 - e) sigmoid(R1 - R0) + e / 2.
     """
     logits = scores1.sum(dim=1) - scores0.sum(dim=1)
     mask = ~torch.isnan(targets)
     safe = torch.where(mask, targets, torch.zeros_like(targets))
-    per = nn.functional.binary_cross_entropy_with_logits(logits, safe, reduction="none") * mask
+    if label_noise > 0.0:
+        p = (1.0 - label_noise) * torch.sigmoid(logits) + label_noise / 2
+        per = nn.functional.binary_cross_entropy(p, safe, reduction="none") * mask
+    else:
+        per = nn.functional.binary_cross_entropy_with_logits(logits, safe, reduction="none") * mask
     return per.sum(dim=1).sum() / mask.any(dim=1).sum().clamp(min=1)
 
 
@@ -126,7 +140,7 @@ def train_scorer(
             s = states[idx]
             b, _, m, d = s.shape
             scores = model(s.reshape(b * 2, m, d)).reshape(b, 2, m, -1)
-            loss = bradley_terry_loss(scores[:, 0], scores[:, 1], targets[idx])
+            loss = bradley_terry_loss(scores[:, 0], scores[:, 1], targets[idx], cfg.label_noise)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()

@@ -14,7 +14,8 @@ from mapl.errors import ConfigError, MaplError
 from mapl.sim.config import TERRAINS
 from mapl.training.ppo_config import deep_merge
 
-METHODS = ("expert", "mapl")
+METHODS = ("expert", "mapl", "lapp", "llm-reward")
+SECTIONS = ("env", "train", "mapl", "llm_reward")
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -27,7 +28,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         ),
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
-    p.add_argument("--method", choices=METHODS, default="expert", help="reward method")
+    p.add_argument(
+        "--method",
+        choices=METHODS,
+        default="expert",
+        help="reward: expert (the paper's Table), mapl (multi-objective preferences), lapp (one overall "
+        "preference, a single-head reward model), llm-reward (a reward function written by the LLM)",
+    )
     p.add_argument("--terrain", choices=TERRAINS, default="plane")
     p.add_argument("--num-envs", type=int, default=None, help="parallel robots (default: the preset's)")
     p.add_argument("--iterations", type=int, default=300, help="PPO iterations to run (more, with --resume)")
@@ -50,10 +57,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         action="append",
         default=[],
         metavar="KEY=VALUE",
-        help="override one setting, e.g. env.noise.enabled=false or train.algorithm.learning_rate=5e-4",
+        help="override one setting (sections env, train, mapl, llm_reward), e.g. env.noise.enabled=false or "
+        "train.algorithm.learning_rate=5e-4",
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    m = p.add_argument_group("MAPL (--method mapl; every field also as --set mapl.KEY=VALUE)")
+    m = p.add_argument_group(
+        "MAPL and LAPP (--method mapl/lapp; every field also as --set mapl.KEY=VALUE); --objectives, "
+        "--objective-file and --reward-mode also apply to llm-reward"
+    )
     m.add_argument(
         "--objectives", default=None, help="comma list of objectives (default: velocity,stability,smoothness)"
     )
@@ -62,9 +73,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     m.add_argument("--lambdas", default=None, help="aggregation weights, e.g. velocity=1.5,stability=1,smoothness=0.1")
     m.add_argument("--votes", type=int, default=None, help="K queries per batch, majority vote (default 3)")
     m.add_argument("--update-every", type=int, default=None, help="T_P: PPO iterations between scorer updates")
-    m.add_argument("--pairs-per-update", type=int, default=None)
+    m.add_argument("--initial-pairs", type=int, default=None, help="pairs labelled before PPO starts (default 500)")
+    m.add_argument("--pairs-per-update", type=int, default=None, help="pairs labelled per scorer update (default 500)")
     m.add_argument("--buffer-size", type=int, default=None, help="B: trajectories kept")
-    m.add_argument("--reward-mode", choices=("potential", "score"), default=None)
+    m.add_argument(
+        "--reward-mode",
+        choices=("potential", "score"),
+        default=None,
+        help="potential: r_t = f(s_t) - f(s_{t-1}) (MAPL's default); score: r_t = f(s_t) (LAPP's and llm-reward's)",
+    )
+    c = p.add_argument_group("LLM Reward (--method llm-reward; every field also as --set llm_reward.KEY=VALUE)")
+    c.add_argument("--reward-code", type=Path, default=None,
+                   help="a hand-written compute_reward(s) file instead of asking the LLM (same checks and sandbox)")  # fmt: skip
     from mapl.prefs.cli import add_teacher_arguments
 
     add_teacher_arguments(p)
@@ -73,12 +93,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def parse_overrides(items: list[str]) -> dict[str, dict[str, Any]]:
     """``section.key.sub=value`` strings into {'env': {...}, 'train': {...}} (values parsed as YAML)."""
-    out: dict[str, dict[str, Any]] = {"env": {}, "train": {}, "mapl": {}}
+    out: dict[str, dict[str, Any]] = {name: {} for name in SECTIONS}
     for item in items:
         key, sep, raw = item.partition("=")
         section, _, rest = key.partition(".")
         if not sep or section not in out or not rest:
-            raise ConfigError(f"bad --set {item!r}: expected env.KEY=VALUE, train.KEY=VALUE or mapl.KEY=VALUE")
+            raise ConfigError(f"bad --set {item!r}: expected SECTION.KEY=VALUE with SECTION one of {', '.join(SECTIONS)}")
         try:
             value = yaml.safe_load(raw)
         except yaml.YAMLError:
@@ -93,16 +113,19 @@ def parse_overrides(items: list[str]) -> dict[str, dict[str, Any]]:
 
 def load_config_file(path: Path | None) -> dict[str, dict[str, Any]]:
     if path is None:
-        return {"env": {}, "train": {}, "mapl": {}}
+        return {name: {} for name in SECTIONS}
     if not path.is_file():
         raise ConfigError(f"config file not found: {path}")
     try:
         data = yaml.safe_load(path.read_text()) or {}
     except yaml.YAMLError as exc:
         raise ConfigError(f"{path} is not valid YAML: {exc}") from None
-    if not isinstance(data, dict) or set(data) - {"env", "train", "mapl"}:
-        raise ConfigError(f"{path}: expected only top-level 'env:', 'train:' and 'mapl:' sections")
-    return {"env": data.get("env") or {}, "train": data.get("train") or {}, "mapl": data.get("mapl") or {}}
+    if not isinstance(data, dict) or set(data) - set(SECTIONS):
+        raise ConfigError(f"{path}: expected only the top-level sections {', '.join(SECTIONS)}")
+    for name in SECTIONS:
+        if not isinstance(data.get(name) or {}, dict):
+            raise ConfigError(f"{path}: section {name!r} must be a mapping")
+    return {name: data.get(name) or {} for name in SECTIONS}
 
 
 def build_run_config(args: argparse.Namespace) -> dict[str, Any]:
@@ -127,8 +150,10 @@ def build_run_config(args: argparse.Namespace) -> dict[str, Any]:
         "env": rd.env_config_to_dict(env_cfg),
         "train": train_cfg,
     }
-    if args.method == "mapl":
+    if args.method in ("mapl", "lapp"):
         config["mapl"] = build_mapl_config(args, deep_merge(file_cfg["mapl"], cli_cfg["mapl"]))
+    if args.method == "llm-reward":
+        config["llm_reward"] = build_llm_reward_config(args, deep_merge(file_cfg["llm_reward"], cli_cfg["llm_reward"]))
     return config
 
 
@@ -139,12 +164,17 @@ def build_mapl_config(args: argparse.Namespace, overrides: dict[str, Any]) -> di
     from mapl.methods.mapl import CPU_SCORER, mapl_config_from_dict
     from mapl.prefs.cli import _key_values, teacher_settings
 
+    from mapl.methods.lapp import LAPP_DEFAULTS
+
     data: dict[str, Any] = {"scorer": dict(CPU_SCORER)} if args.preset == "cpu" else {}
+    if args.method == "lapp":
+        data = deep_merge(data, LAPP_DEFAULTS)
     data = deep_merge(data, overrides)
     flags = {
         "query": args.query,
         "votes": args.votes,
         "update_every": args.update_every,
+        "initial_pairs": args.initial_pairs,
         "pairs_per_update": args.pairs_per_update,
         "buffer_size": args.buffer_size,
         "reward_mode": args.reward_mode,
@@ -158,6 +188,26 @@ def build_mapl_config(args: argparse.Namespace, overrides: dict[str, Any]) -> di
         data["lambdas"] = _key_values(args.lambdas.split(","), "--lambdas")
     data["teacher"] = teacher_settings(args)
     return asdict(mapl_config_from_dict(data))
+
+
+def build_llm_reward_config(args: argparse.Namespace, overrides: dict[str, Any]) -> dict[str, Any]:
+    """LLM Reward settings: defaults, file/--set overrides, then the named flags."""
+    from dataclasses import asdict
+
+    from mapl.methods.llm_reward import llm_reward_config_from_dict
+    from mapl.prefs.cli import teacher_settings
+
+    data = dict(overrides)
+    if args.reward_mode:
+        data["reward_mode"] = args.reward_mode
+    if args.objectives:
+        data["objectives"] = [n.strip() for n in args.objectives.split(",") if n.strip()]
+    if args.objective_file:
+        data["objective_files"] = [str(Path(f).resolve()) for f in args.objective_file]
+    if args.reward_code:
+        data["code_file"] = str(args.reward_code.resolve())
+    data["teacher"] = teacher_settings(args)
+    return asdict(llm_reward_config_from_dict(data))
 
 
 def run_train(args: argparse.Namespace) -> int:
@@ -187,12 +237,22 @@ def run_train(args: argparse.Namespace) -> int:
     env = LocomotionEnv(env_cfg, seed=int(config["seed"]), device=config.get("device", args.device))
     trainer = Trainer(run_dir, config, env, resume=args.resume)
     loop = None
-    if config["method"] == "mapl":
+    if config["method"] in ("mapl", "lapp"):
         from mapl.methods.mapl import MaplLoop, mapl_config_from_dict
 
         loop = MaplLoop(trainer, mapl_config_from_dict(config.get("mapl")), resume=args.resume,
                         progress=not args.no_progress)  # fmt: skip
-        loop.start()
+    elif config["method"] == "llm-reward":
+        from mapl.methods.llm_reward import LLMRewardMethod, llm_reward_config_from_dict
+
+        loop = LLMRewardMethod(trainer, llm_reward_config_from_dict(config.get("llm_reward")), resume=args.resume,
+                               progress=not args.no_progress)  # fmt: skip
+    if loop is not None:
+        try:
+            loop.start()
+        except BaseException:
+            loop.close()
+            raise
     start = time.time()
     try:
         trainer.train(args.iterations, show_progress=not args.no_progress)
