@@ -183,8 +183,10 @@ HOSTILE_RUNTIME = {
     "recursion": "def f(x):\n    return f(x)\n\n" + fn("return f(s['roll'])"),
     "huge string": fn("x = 'a' * 10 ** 12\nreturn s['roll']"),
     "huge list": fn("x = np.stack([s['roll']] * 10 ** 9)\nreturn s['roll']"),
-    "huge array": fn("x = np.zeros_like(s['roll']).reshape(1, -1) * np.ones_like(s['roll']).reshape(-1, 1)\n"
-                     "y = x.reshape(-1, 1) * x.reshape(1, -1)\nreturn s['roll']"),  # fmt: skip
+    "huge array": fn(
+        "x = np.zeros_like(s['roll']).reshape(1, -1) * np.ones_like(s['roll']).reshape(-1, 1)\n"
+        "y = x.reshape(-1, 1) * x.reshape(1, -1)\nreturn s['roll']"
+    ),  # fmt: skip
     "big integer power": fn("x = 9 ** 9 ** 9\nreturn s['roll']"),
 }
 

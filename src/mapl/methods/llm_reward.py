@@ -132,7 +132,9 @@ def check_candidate(source: str, trial: list[dict[str, np.ndarray]], cfg: LLMRew
                 raise RewardCodeError(f"it returned NaN or inf for {int(bad.sum())} of {len(reward)} robots{where}")
             spread = max(spread, float(np.ptp(reward)))
         if spread == 0.0:
-            raise RewardCodeError("it returned the same reward for every robot in every test batch: it ignores the state")
+            raise RewardCodeError(
+                "it returned the same reward for every robot in every test batch: it ignores the state"
+            )
     except RewardCodeError:
         sandbox.close()
         raise

@@ -83,8 +83,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="potential: r_t = f(s_t) - f(s_{t-1}) (MAPL's default); score: r_t = f(s_t) (LAPP's and llm-reward's)",
     )
     c = p.add_argument_group("LLM Reward (--method llm-reward; every field also as --set llm_reward.KEY=VALUE)")
-    c.add_argument("--reward-code", type=Path, default=None,
-                   help="a hand-written compute_reward(s) file instead of asking the LLM (same checks and sandbox)")  # fmt: skip
+    c.add_argument(
+        "--reward-code",
+        type=Path,
+        default=None,
+        help="a hand-written compute_reward(s) file instead of asking the LLM (same checks and sandbox)",
+    )
     from mapl.prefs.cli import add_teacher_arguments
 
     add_teacher_arguments(p)
@@ -98,7 +102,9 @@ def parse_overrides(items: list[str]) -> dict[str, dict[str, Any]]:
         key, sep, raw = item.partition("=")
         section, _, rest = key.partition(".")
         if not sep or section not in out or not rest:
-            raise ConfigError(f"bad --set {item!r}: expected SECTION.KEY=VALUE with SECTION one of {', '.join(SECTIONS)}")
+            raise ConfigError(
+                f"bad --set {item!r}: expected SECTION.KEY=VALUE with SECTION one of {', '.join(SECTIONS)}"
+            )
         try:
             value = yaml.safe_load(raw)
         except yaml.YAMLError:
@@ -161,10 +167,9 @@ def build_mapl_config(args: argparse.Namespace, overrides: dict[str, Any]) -> di
     """MAPL settings: defaults, the preset's scorer size, the file/--set overrides, then the named flags."""
     from dataclasses import asdict
 
+    from mapl.methods.lapp import LAPP_DEFAULTS
     from mapl.methods.mapl import CPU_SCORER, mapl_config_from_dict
     from mapl.prefs.cli import _key_values, teacher_settings
-
-    from mapl.methods.lapp import LAPP_DEFAULTS
 
     data: dict[str, Any] = {"scorer": dict(CPU_SCORER)} if args.preset == "cpu" else {}
     if args.method == "lapp":
