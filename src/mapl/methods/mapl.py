@@ -210,8 +210,7 @@ class MaplLoop:
         return np.stack([batch.ids[anchors], batch.ids[partner]], axis=1)
 
     def _training_pairs(self) -> PairData:
-        data = self.store.preference_data(self.label_names, query=self.queries[0].name if len(self.queries) == 1
-                                          else None)  # fmt: skip
+        data = self.store.preference_data(self.label_names, query=self.cfg.query)
         keep = slice(max(0, len(data) - self.cfg.max_training_pairs), None)
         a = stack_features({k: v[keep] for k, v in data.a.items()})
         b = stack_features({k: v[keep] for k, v in data.b.items()})
