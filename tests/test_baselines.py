@@ -193,3 +193,22 @@ def test_label_noise_bounds_the_bradley_terry_probability():
     plain = bradley_terry_loss(zero, big, target)
     noisy = bradley_terry_loss(zero, big, target, label_noise=0.1)
     assert plain > 50 and noisy == pytest.approx(-np.log(0.05), rel=1e-4)  # P(wrong) floors at e / 2
+
+
+def test_the_loopback_command_serves_reward_code_to_the_llm_reward_method(tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    example = Path(__file__).parents[1] / "examples" / "reward_code_example.py"
+    proc = subprocess.Popen([sys.executable, "-m", "mapl.cli", "loopback", "--port", "0", "--code-reply",
+                             str(example)], stdout=subprocess.PIPE, text=True)  # fmt: skip
+    try:
+        url = proc.stdout.readline().split(" at ")[1].split()[0]
+        run = tmp_path / "served"
+        args = ["train", "--method", "llm-reward", "--iterations", "1", "--out", str(run), "--llm-base-url", url]
+        assert main([*args, *TINY_PPO]) == 0
+        assert (run / "reward_code.py").read_text().strip() == example.read_text().strip()
+    finally:
+        proc.kill()
+        proc.wait()

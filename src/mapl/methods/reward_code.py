@@ -66,7 +66,8 @@ class RewardCodeError(MaplError):
 
 
 def extract_code(reply: str) -> str:
-    """The Python source in an LLM reply: the fenced block defining the entry point, else the whole text."""
+    """The Python source in an LLM reply: the fenced block defining the entry point, else the first fenced
+    block, else the whole reply if it parses, else the text from ``def compute_reward`` on."""
     if not reply or not reply.strip():
         raise RewardCodeError("the reply is empty: reply with one ```python code block")
     blocks = [b.strip() for b in _FENCE.findall(reply)]
@@ -75,8 +76,12 @@ def extract_code(reply: str) -> str:
             return block
     if blocks:
         return blocks[0]
-    start = reply.find(f"def {ENTRY_POINT}")
-    return reply[start:].strip() if start >= 0 else reply.strip()
+    try:
+        ast.parse(reply)
+        return reply.strip()  # bare code, constants and helpers included
+    except SyntaxError:
+        start = reply.find(f"def {ENTRY_POINT}")  # prose around unfenced code: keep from the function on
+        return reply[start:].strip() if start >= 0 else reply.strip()
 
 
 def validate(source: str, fields: Iterable[str]) -> ast.Module:

@@ -38,6 +38,39 @@ def register(subparsers) -> None:
     export.add_argument("--objective", help="only this objective's labels")
     export.set_defaults(func=_export)
     labels.set_defaults(func=lambda args: labels.print_help() or 2)
+    _register_loopback(subparsers)
+
+
+def _register_loopback(subparsers) -> None:
+    p = subparsers.add_parser(
+        "loopback",
+        help="serve a local OpenAI-compatible endpoint answered by the rule teacher (dry runs of the LLM path)",
+        description=(
+            "A loopback chat-completions server on 127.0.0.1 for trying the LLM path without a model: preference "
+            "requests are answered by the rule teacher (no mistakes), reward-code requests (--method llm-reward) "
+            "with the contents of --code-reply. Point --llm-base-url at the printed URL. Stop with Ctrl-C."
+        ),
+    )
+    p.add_argument("--port", type=int, default=8765)
+    p.add_argument("--code-reply", type=Path, help="file whose text answers requests for reward code")
+    p.add_argument("--delay", type=float, default=0.0, help="seconds before every answer (model latency)")
+    p.set_defaults(func=_loopback)
+
+
+def _loopback(args) -> int:
+    import time
+
+    from mapl.prefs.loopback import LoopbackLLM
+
+    code = None
+    if args.code_reply is not None:
+        if not args.code_reply.is_file():
+            raise ConfigError(f"--code-reply file not found: {args.code_reply}")
+        code = args.code_reply.read_text()
+    with LoopbackLLM(delay=args.delay, code_reply=code, port=args.port) as server:
+        print(f"loopback OpenAI-compatible server at {server.base_url} (Ctrl-C stops it)", flush=True)
+        while True:
+            time.sleep(3600)
 
 
 # --- collect ---------------------------------------------------------------------------------------------

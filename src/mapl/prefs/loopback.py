@@ -8,7 +8,8 @@ one scripted behaviour per request, to exercise the client's retries and the par
 without a response), ``fence``, ``prose``, ``trailing_comma``, ``truncate``, ``short``, ``bad_value``,
 ``garbage``, ``empty``.
 
-``say(text, ...)`` queues literal reply texts (for example reward code for the LLM Reward method): each of
+``code_reply`` is the answer to requests without a pairs data block (the LLM Reward method's request for
+reward code). ``say(text, ...)`` queues literal reply texts (for example reward code for the LLM Reward method): each of
 the next requests is answered with the next one, and the last one is repeated once the queue is empty.
 """
 
@@ -75,8 +76,12 @@ def _mangle(text: str, behaviour: str) -> str:
 class LoopbackLLM:
     """Start with ``with LoopbackLLM() as server:``; point a client at ``server.base_url``."""
 
-    def __init__(self, teacher: RuleTeacher | None = None, delay: float = 0.0) -> None:
+    def __init__(
+        self, teacher: RuleTeacher | None = None, delay: float = 0.0, code_reply: str | None = None, port: int = 0
+    ) -> None:
         self.teacher = teacher or RuleTeacher(error_rates={"all": 0.0}, sample_flip_rate=0.0)
+        self.code_reply = code_reply
+        self.port = port
         self.delay = delay  # seconds before every answer
         self.counts: Counter[str] = Counter()
         self.answered: Counter[str] = Counter()  # X-Mapl-Request key -> 200 responses written
@@ -115,7 +120,7 @@ class LoopbackLLM:
 
     def start(self) -> LoopbackLLM:
         handler = type("Handler", (_Handler,), {"owner": self})
-        self._httpd = ThreadingHTTPServer(("127.0.0.1", 0), handler)
+        self._httpd = ThreadingHTTPServer(("127.0.0.1", self.port), handler)
         self._httpd.daemon_threads = True
         threading.Thread(target=self._httpd.serve_forever, args=(0.02,), name="loopback-llm", daemon=True).start()
         return self
@@ -146,8 +151,14 @@ class LoopbackLLM:
     # --- answers -----------------------------------------------------------------------------------------
 
     def answer(self, body: dict, sample: int) -> str:
-        """The rule teacher's reply text for a chat-completions request body."""
-        query, batch, keys = _batch_from_data(extract_data(body["messages"]))
+        """The rule teacher's reply text for a chat-completions request body (``code_reply`` without pairs)."""
+        try:
+            data = extract_data(body["messages"])
+        except ValueError:
+            if self.code_reply is None:
+                raise
+            return self.code_reply
+        query, batch, keys = _batch_from_data(data)
         answers = self.teacher.decide(query, batch, sample, keys=keys)
         as_lists = {k: [int(v) if v >= 0 else None for v in a] for k, a in answers.items()}
         payload = as_lists if query.strategy == "mosq" else next(iter(as_lists.values()))
@@ -202,7 +213,11 @@ class _Handler(BaseHTTPRequestHandler):
         time.sleep(float(arg) if name == "slow" else server.delay)
         text = server._literal_reply(body)
         if text is None:
-            text = server.answer(body, sample)
+            try:
+                text = server.answer(body, sample)
+            except (ValueError, KeyError, StopIteration) as exc:
+                self._error(400, f"loopback cannot answer this request: {exc}")
+                return
         text = _mangle(text, name if name in OK_BEHAVIOURS else "ok")
         prompt_chars = sum(len(m.get("content") or "") for m in body.get("messages", []))
         payload = {
