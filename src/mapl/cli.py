@@ -13,6 +13,11 @@ SUBCOMMAND_MODULES = (
     "mapl.training.cli",
     "mapl.eval.cli",
     "mapl.prefs.cli",
+    "mapl.eval.accuracy",
+    "mapl.sweep.cli",
+    "mapl.report.cli",
+    "mapl.video.cli",
+    "mapl.export.cli",
 )
 
 
@@ -32,7 +37,7 @@ def build_parser() -> argparse.ArgumentParser:
         try:
             module = importlib.import_module(module_name)
         except ModuleNotFoundError as exc:  # a subsystem not present in this build
-            if exc.name == module_name:
+            if exc.name and (module_name == exc.name or module_name.startswith(exc.name + ".")):
                 continue
             raise
         module.register(subparsers)
