@@ -27,6 +27,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--num-envs", type=int, default=64)
     p.add_argument("--steps", type=int, default=500, help="steps of the tracking rollout and of each sweep point")
     p.add_argument("--commands", default="0.4,0.5,0.6,0.7,0.8,0.9,1.0", help="forward commands (m/s), comma list")
+    p.add_argument("--posture-envs", type=int, default=16, help="envs of the posture sample (0: none)")
+    p.add_argument("--posture-samples", type=int, default=20, help="random steps sampled per posture env")
     p.add_argument("--seed", type=int, default=1234)
     p.add_argument("--out", type=Path, default=None, help="JSON output (default: RUN_DIR/eval.json)")
     p.set_defaults(func=run_eval)
@@ -58,7 +60,7 @@ def run_plot(args: argparse.Namespace) -> int:
 def run_eval(args: argparse.Namespace) -> int:
     import torch
 
-    from mapl.eval.metrics import tracking_rewards, velocity_error_sweep
+    from mapl.eval.metrics import posture_samples, tracking_rewards, velocity_error_sweep
     from mapl.sim.locomotion import LocomotionEnv
     from mapl.training import run_dir as rd
     from mapl.training.checkpoints import load_inference_policy, resolve_checkpoint
@@ -87,6 +89,14 @@ def run_eval(args: argparse.Namespace) -> int:
         "tracking": tracking_rewards(env, policy, args.steps),
         "velocity_error": velocity_error_sweep(env, policy, commands, steps=args.steps),
     }
+    if args.posture_envs > 0:
+        env_dict["num_envs"] = args.posture_envs
+        posture_env = LocomotionEnv(
+            rd.env_config_from_dict(env_dict), seed=args.seed + 1, device=config.get("device", "cpu")
+        )
+        posture_policy = load_inference_policy(ckpt, posture_env)
+        steps = max(args.steps // 2, args.posture_samples)
+        result["posture"] = posture_samples(posture_env, posture_policy, args.posture_samples, steps, args.seed)
     out = args.out or run / "eval.json"
     out.write_text(json.dumps(result, indent=2))
     print(format_table(result))

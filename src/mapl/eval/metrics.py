@@ -1,4 +1,5 @@
-"""Evaluation of a trained policy: the paper's tracking rewards and the forward-velocity error sweep."""
+"""Evaluation of a trained policy: the paper's tracking rewards, the forward-velocity error sweep and the
+posture samples (base height offset, roll and pitch at random steps: the paper's Fig. 7)."""
 
 from __future__ import annotations
 
@@ -77,3 +78,27 @@ def velocity_error_sweep(
         )
     env.fixed_command = None
     return rows
+
+
+#: Reference height of the posture offsets: the stability objective's target base height (m).
+POSTURE_TARGET_HEIGHT = 0.34
+
+
+def posture_samples(
+    env: LocomotionEnv, policy: Policy, samples: int = 20, steps: int = 200, seed: int = 0
+) -> dict[str, list[float]]:
+    """Base height offset (from 0.34 m), roll and pitch of every env at ``samples`` random steps of a
+    ``steps``-step rollout from a fresh reset under random commands (the paper: 20 steps in 16 plane envs)."""
+    rng = np.random.default_rng(seed)
+    chosen = set(rng.choice(steps, size=min(samples, steps), replace=False).tolist())
+    height, roll, pitch = [], [], []
+    obs = env.reset()
+    for t in range(steps):
+        obs, _, _, _ = env.step(policy(obs))
+        if t in chosen:
+            rec = env.state_record
+            height.append(rec["base_height"] - POSTURE_TARGET_HEIGHT)
+            roll.append(rec["roll"].copy())
+            pitch.append(rec["pitch"].copy())
+    as_list = lambda parts: np.concatenate(parts).astype(float).round(5).tolist()  # noqa: E731
+    return {"height_offset": as_list(height), "roll": as_list(roll), "pitch": as_list(pitch)}

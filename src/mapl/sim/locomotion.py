@@ -310,6 +310,7 @@ class LocomotionEnv(VecEnv):
             "ang_vel_tracking": tracking_ang_vel(self),
         }
         total = self.reward_fn(self)
+        self.metrics["expert_reward"] = total  # per step, dt-scaled: the paper's "eval reward", whatever PPO sees
         for name, value in self.reward_fn.last_terms.items():
             self.episode_sums[name] += value
         if self.reward_override is not None:

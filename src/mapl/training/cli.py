@@ -284,6 +284,7 @@ def summarize(run_dir: Path, minutes: float, window: int = 10) -> dict[str, Any]
         "ang_vel_tracking_weighted",
         "base_height",
         "terrain_level",
+        "expert_reward",
     )
     summary: dict[str, Any] = {
         "run_dir": str(run_dir),
@@ -291,7 +292,7 @@ def summarize(run_dir: Path, minutes: float, window: int = 10) -> dict[str, Any]
         "session_minutes": round(minutes, 2),
     }
     if tail:
-        summary.update({k: round(sum(float(r[k]) for r in tail) / len(tail), 4) for k in keys})
+        summary.update({k: round(sum(float(r[k]) for r in tail) / len(tail), 4) for k in keys if k in tail[0]})
         summary["env_steps"] = int(tail[-1]["env_steps"])
         summary["wall_time_min"] = round(float(tail[-1]["wall_time_s"]) / 60, 2)
         summary["faults"] = int(sum(float(r["faults"]) for r in rows))

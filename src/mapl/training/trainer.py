@@ -36,6 +36,7 @@ METRIC_FIELDS = (
     "ang_vel_tracking_weighted",
     "terrain_level",
     "base_height",
+    "expert_reward",
     "faults",
 )
 
@@ -66,6 +67,7 @@ class IterationMetrics:
         self.sums["ang_vel_tracking_weighted"] += float(np.mean(ang * weight))
         self.sums["terrain_level"] += float(env.terrain_levels.mean())
         self.sums["base_height"] += float(env.base_height.mean())
+        self.sums["expert_reward"] += float(env.metrics["expert_reward"].mean())
         self.steps += 1
 
     def means(self) -> dict[str, float]:
