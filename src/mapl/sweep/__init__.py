@@ -1,0 +1,1 @@
+"""Experiment grids (method x terrain x seed x variant) run locally or on a Ray cluster."""

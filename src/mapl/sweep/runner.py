@@ -1,0 +1,250 @@
+"""Run a grid: each run is ``mapl train`` (then ``mapl eval``) in its own process and folder.
+
+A run's state is read from its folder, so a sweep can be stopped at any point and started again:
+finished runs are skipped, interrupted ones continue with ``mapl train --resume`` for the iterations they
+lack, and a run whose training is done but whose evaluation is missing only gets evaluated. Runs execute
+in a local pool of processes (``jobs`` at a time, ``threads`` CPU threads each) or as Ray tasks on a
+cluster (``ray_address``); in both cases the run folders must be on a filesystem every worker sees.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import shlex
+import subprocess
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor, as_completed
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+from mapl.errors import ConfigError, MaplError
+from mapl.sweep.grid import Grid, RunSpec
+
+MAPL = [sys.executable, "-m", "mapl.cli"]
+SWEEP_FILE = "sweep.json"
+
+
+def completed_iterations(run_dir: Path) -> int:
+    path = run_dir / "metrics.csv"
+    if not path.is_file():
+        return 0
+    with path.open() as fh:
+        return sum(1 for _ in csv.DictReader(fh))
+
+
+def run_status(run_dir: Path, iterations: int, needs_eval: bool) -> str:
+    """'done', 'eval' (trained, not evaluated), 'resume' (interrupted) or 'new'."""
+    done = completed_iterations(run_dir)
+    if done >= iterations and (run_dir / "checkpoints" / "latest.pt").is_file():
+        return "eval" if needs_eval and not (run_dir / "eval.json").is_file() else "done"
+    if (run_dir / "checkpoints" / "latest.pt").is_file():
+        return "resume"
+    return "new"
+
+
+def train_command(spec: RunSpec, run_dir: Path, iterations: int, threads: int, status: str) -> list[str]:
+    if status == "resume":
+        left = iterations - completed_iterations(run_dir)
+        return [*MAPL, "train", "--resume", "--out", str(run_dir), "--iterations", str(left), "--no-progress",
+                "--threads", str(threads)]  # fmt: skip
+    return [*MAPL, "train", "--method", spec.method, "--terrain", spec.terrain, "--seed", str(spec.seed),
+            "--out", str(run_dir), "--iterations", str(iterations), "--no-progress", "--threads", str(threads),
+            *spec.args]  # fmt: skip
+
+
+def eval_command(run_dir: Path, ev: dict[str, Any]) -> list[str]:
+    cmd = [*MAPL, "eval", str(run_dir)]
+    for key in ("num_envs", "steps", "posture_envs", "posture_samples"):
+        if key in ev:
+            cmd += [f"--{key.replace('_', '-')}", str(int(ev[key]))]
+    if "commands" in ev:
+        cmd += ["--commands", ",".join(str(float(c)) for c in ev["commands"])]
+    return cmd
+
+
+def execute_run(spec_dict: dict, run_dir: str, iterations: int, threads: int, ev: dict | None) -> dict[str, Any]:
+    """Bring one run to 'done' (train, resume and/or evaluate); its output goes to RUN/sweep.log.
+
+    A plain function of plain arguments, so that a Ray worker can run it as well as a local thread."""
+    spec, path = RunSpec(**{**spec_dict, "args": tuple(spec_dict["args"])}), Path(run_dir)
+    start = time.time()
+    status = run_status(path, iterations, ev is not None)
+    commands = []
+    if status in ("new", "resume"):
+        commands.append(train_command(spec, path, iterations, threads, status))
+    if ev is not None and status != "done":
+        commands.append(eval_command(path, ev))
+    path.mkdir(parents=True, exist_ok=True)
+    result = {"run_id": spec.run_id, "status_before": status, "commands": [shlex.join(c) for c in commands]}
+    env = {"OMP_NUM_THREADS": str(threads), "MKL_NUM_THREADS": str(threads)}
+    with (path / "sweep.log").open("a") as log:
+        for cmd in commands:
+            log.write(f"\n$ {shlex.join(cmd)}\n")
+            log.flush()
+            rc = subprocess.run(cmd, stdout=log, stderr=subprocess.STDOUT, env={**_base_env(), **env}).returncode
+            if rc != 0:
+                result.update(status="failed", returncode=rc, error=_tail(path / "sweep.log"))
+                break
+        else:
+            result["status"] = "done" if commands else "skipped"
+    result["wall_s"] = round(time.time() - start, 1)
+    return result
+
+
+def _base_env() -> dict[str, str]:
+    import os
+
+    return dict(os.environ)
+
+
+def _tail(path: Path, lines: int = 5) -> str:
+    try:
+        return "\n".join(path.read_text(errors="replace").splitlines()[-lines:])
+    except OSError:
+        return ""
+
+
+def execute_job(name: str, job: dict[str, Any], runs_dir: str) -> dict[str, Any]:
+    out = Path(runs_dir) / name
+    if (out / job["creates"]).is_file():
+        return {"run_id": f"job:{name}", "status": "skipped"}
+    out.mkdir(parents=True, exist_ok=True)
+    cmd = [*MAPL, *[str(c) for c in job["command"]], "--out", str(out)]
+    start = time.time()
+    with (out / "sweep.log").open("a") as log:
+        log.write(f"\n$ {shlex.join(cmd)}\n")
+        log.flush()
+        rc = subprocess.run(cmd, stdout=log, stderr=subprocess.STDOUT).returncode
+    result = {"run_id": f"job:{name}", "commands": [shlex.join(cmd)], "wall_s": round(time.time() - start, 1)}
+    if rc != 0:
+        return {**result, "status": "failed", "returncode": rc, "error": _tail(out / "sweep.log")}
+    return {**result, "status": "done"}
+
+
+def run_grid(
+    grid: Grid,
+    jobs: int = 1,
+    threads: int = 1,
+    ray_address: str | None = None,
+    only: str | None = None,
+    progress: bool = True,
+    command: str = "",
+) -> list[dict[str, Any]]:
+    """Run every (selected) run and job of ``grid``; returns one result per run, also saved in sweep.json."""
+    runs = [r for r in grid.runs if only is None or only in r.run_id]
+    grid.runs_dir.mkdir(parents=True, exist_ok=True)
+    _write_manifest(grid, runs, [], command)
+    tasks = [("run", r) for r in runs] + [("job", (n, j)) for n, j in grid.jobs.items() if only is None]
+    if ray_address:
+        results = _run_ray(grid, tasks, threads, ray_address, progress)
+    else:
+        results = _run_local(grid, tasks, jobs, threads, progress)
+    _write_manifest(grid, runs, results, command)
+    return results
+
+
+def _submit_args(grid: Grid, kind: str, item, threads: int) -> tuple:
+    if kind == "run":
+        return (asdict(item), str(grid.runs_dir / item.run_id), grid.iterations, threads, grid.eval)
+    name, job = item
+    return (name, job, str(grid.runs_dir))
+
+
+def _run_local(grid: Grid, tasks, jobs: int, threads: int, progress: bool) -> list[dict[str, Any]]:
+    from tqdm import tqdm
+
+    results = []
+    with ThreadPoolExecutor(max_workers=max(1, jobs)) as pool:
+        futures = [
+            pool.submit(execute_run if kind == "run" else execute_job, *_submit_args(grid, kind, item, threads))
+            for kind, item in tasks
+        ]
+        bar = tqdm(total=len(futures), desc="sweep", unit="run", disable=not progress)
+        for future in as_completed(futures):
+            results.append(future.result())
+            bar.set_postfix_str(results[-1]["run_id"])
+            bar.update()
+        bar.close()
+    return results
+
+
+def _run_ray(grid: Grid, tasks, threads: int, address: str, progress: bool) -> list[dict[str, Any]]:
+    try:
+        import ray
+    except ImportError:
+        raise ConfigError("--ray-address needs Ray: pip install 'mapl[cluster]'") from None
+    from tqdm import tqdm
+
+    started_here = not ray.is_initialized()
+    if started_here:
+        kwargs = {"include_dashboard": False, "log_to_driver": False}
+        if address == "local":
+            ray.init(**kwargs)
+        else:
+            ray.init(address=address, **kwargs)
+    try:
+        remote_run = ray.remote(num_cpus=threads)(execute_run)
+        remote_job = ray.remote(num_cpus=1)(execute_job)
+        pending = [
+            (remote_run if kind == "run" else remote_job).remote(*_submit_args(grid, kind, item, threads))
+            for kind, item in tasks
+        ]
+        results = []
+        bar = tqdm(total=len(pending), desc="sweep (ray)", unit="run", disable=not progress)
+        while pending:
+            ready, pending = ray.wait(pending, num_returns=1)
+            results.append(ray.get(ready[0]))
+            bar.set_postfix_str(results[-1]["run_id"])
+            bar.update()
+        bar.close()
+    finally:
+        if started_here:
+            ray.shutdown()
+    return results
+
+
+def _write_manifest(grid: Grid, runs: list[RunSpec], results: list[dict[str, Any]], command: str) -> None:
+    path = grid.runs_dir / SWEEP_FILE
+    old = {}
+    if path.is_file():
+        try:
+            old = {r["run_id"]: r for r in json.loads(path.read_text()).get("runs", [])}
+        except (ValueError, KeyError, TypeError):
+            old = {}
+    by_id = {r["run_id"]: r for r in results}
+    entries = {}
+    for spec in runs:
+        entry = {**old.get(spec.run_id, {}), **asdict(spec), **by_id.get(spec.run_id, {})}
+        entry["args"] = list(spec.args)
+        entries[spec.run_id] = entry
+    for key, value in old.items():
+        entries.setdefault(key, value)
+    for r in results:
+        if r["run_id"].startswith("job:"):
+            entries[r["run_id"]] = r
+    manifest = {
+        "grid": grid.name,
+        "grid_file": grid.source,
+        "command": command,
+        "iterations": grid.iterations,
+        "eval": grid.eval,
+        "experiments": grid.experiments,
+        "runs": list(entries.values()),
+    }
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(manifest, indent=2))
+    tmp.replace(path)
+
+
+def failed(results: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    return [r for r in results if r.get("status") == "failed"]
+
+
+def check_failures(results: list[dict[str, Any]]) -> None:
+    bad = failed(results)
+    if bad:
+        lines = [f"  {r['run_id']}: exit {r.get('returncode')}; {r.get('error', '').splitlines()[-1:]}" for r in bad]
+        raise MaplError(f"{len(bad)} of {len(results)} runs failed (see their sweep.log):\n" + "\n".join(lines))

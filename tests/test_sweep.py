@@ -1,0 +1,122 @@
+"""``mapl sweep``: grid expansion, local pool, skip and resume, and the Ray path on a local instance."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import yaml
+
+from mapl.cli import main
+from mapl.errors import ConfigError
+from mapl.sweep.grid import load_grid, parse_grid
+from mapl.sweep.runner import completed_iterations
+
+from .test_mapl import TINY
+from .tiny_runs import TINY_PPO
+
+MAPL_ARGS = TINY[len(TINY_PPO) + 4 :]  # after --method mapl --seed 3
+
+
+def tiny_grid(tmp_path, iterations=2, **extra):
+    grid = {
+        "name": "tiny",
+        "iterations": iterations,
+        "common": [a for a in TINY_PPO if a != "--no-progress"],
+        "method_args": {"mapl": MAPL_ARGS, "llm-reward": ["--reward-code", "{examples}/reward_code_example.py"]},
+        "eval": {"num_envs": 4, "steps": 20, "commands": [0.5], "posture_envs": 4, "posture_samples": 3},
+        "experiments": {
+            "main": {"methods": ["expert", "llm-reward"], "terrains": ["plane"], "seeds": [0]},
+            "ablation": {
+                "methods": ["mapl"],
+                "seeds": [0],
+                "variants": [{"name": "vel", "args": ["--objectives", "velocity"]}],
+            },
+        },  # fmt: skip
+        **extra,
+    }
+    path = tmp_path / "grid.yaml"
+    path.write_text(yaml.safe_dump(grid))
+    return path
+
+
+def test_grid_expands_names_and_dedupes_shared_runs():
+    data = {
+        "experiments": {
+            "a": {"methods": ["expert", "mapl"], "terrains": ["plane", "stairs"], "seeds": [0, 1]},
+            "b": {"methods": ["mapl"], "seeds": [0], "variants": [{"name": ""}, {"name": "k1", "args": ["--votes",
+                                                                                                      "1"]}]},
+        }
+    }  # fmt: skip
+    grid = parse_grid(data)
+    ids = [r.run_id for r in grid.runs]
+    assert len(ids) == 9 and "plane/mapl/s0" in ids and "plane/mapl-k1/s0" in ids
+    shared = next(r for r in grid.runs if r.run_id == "plane/mapl/s0")
+    assert shared.experiments == ("a", "b")
+    with pytest.raises(ConfigError, match="unknown method"):
+        parse_grid({"experiments": {"a": {"methods": ["ppo"]}}})
+    with pytest.raises(ConfigError, match="unknown keys"):
+        parse_grid({"experiments": {"a": {"methods": ["mapl"], "seed": [0]}}})
+
+
+def test_shipped_grids_cover_every_method_terrain_and_figure():
+    for name in ("smoke", "paper"):
+        grid = load_grid(name)
+        assert {r.method for r in grid.runs} == {"expert", "mapl", "lapp", "llm-reward"}
+        assert {r.terrain for r in grid.runs} == {"plane", "waves", "stairs", "obstacles"}
+        assert set(grid.experiments) == {"main", "ablation", "potential", "lambda"}
+        assert "accuracy" in grid.jobs and grid.eval is not None
+    assert len(load_grid("paper").runs) > len(load_grid("smoke").runs) // 2
+
+
+def test_sweep_runs_skips_finished_runs_and_resumes_to_a_longer_budget(tmp_path):
+    grid = tiny_grid(tmp_path)
+    runs = tmp_path / "runs"
+    assert main(["sweep", str(grid), "--runs-dir", str(runs), "--jobs", "2", "--no-progress"]) == 0
+    manifest = json.loads((runs / "sweep.json").read_text())
+    assert {r["run_id"] for r in manifest["runs"]} == {"plane/expert/s0", "plane/llm-reward/s0", "plane/mapl-vel/s0"}
+    for entry in manifest["runs"]:
+        assert entry["status"] == "done", entry
+        run = runs / entry["run_id"]
+        assert completed_iterations(run) == 2 and (run / "eval.json").is_file()
+        assert "posture" in json.loads((run / "eval.json").read_text())
+    assert manifest["command"].startswith("mapl sweep")
+
+    assert main(["sweep", str(grid), "--runs-dir", str(runs), "--no-progress"]) == 0  # nothing left to do
+    manifest = json.loads((runs / "sweep.json").read_text())
+    assert {r["status"] for r in manifest["runs"]} == {"skipped"}
+
+    (runs / "plane/expert/s0/eval.json").unlink()  # an interrupted evaluation, and a longer budget for all
+    grid = tiny_grid(tmp_path, iterations=3)
+    assert main(["sweep", str(grid), "--runs-dir", str(runs), "--only", "plane/expert", "--no-progress"]) == 0
+    run = runs / "plane/expert/s0"
+    assert completed_iterations(run) == 3 and (run / "eval.json").is_file()
+    log = (run / "sweep.log").read_text()
+    assert "train --resume" in log and log.count("--resume") == 1
+    iterations = [int(line.split(",")[0]) for line in (run / "metrics.csv").read_text().splitlines()[1:]]
+    assert iterations == [0, 1, 2]
+
+
+def test_a_failing_run_is_reported_and_the_others_finish(tmp_path, capsys):
+    grid = tiny_grid(tmp_path)
+    data = yaml.safe_load(grid.read_text())
+    data["method_args"]["llm-reward"] = ["--reward-code", str(tmp_path / "missing.py")]
+    data["experiments"].pop("ablation")
+    grid.write_text(yaml.safe_dump(data))
+    runs = tmp_path / "runs"
+    assert main(["sweep", str(grid), "--runs-dir", str(runs), "--only", "plane/", "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "1 of 2 runs failed" in err and "plane/llm-reward/s0" in err
+    assert completed_iterations(runs / "plane/expert/s0") == 2
+
+
+@pytest.mark.slow
+def test_the_same_grid_runs_as_ray_tasks_on_a_local_instance(tmp_path):
+    pytest.importorskip("ray")
+    grid = tiny_grid(tmp_path)
+    runs = tmp_path / "ray-runs"
+    args = ["sweep", str(grid), "--runs-dir", str(runs), "--ray-address", "local", "--only", "expert", "--no-progress"]
+    assert main(args) == 0
+    manifest = json.loads((runs / "sweep.json").read_text())
+    assert [r["status"] for r in manifest["runs"]] == ["done"]
+    assert completed_iterations(runs / "plane/expert/s0") == 2
