@@ -78,7 +78,7 @@ def execute_run(spec_dict: dict, run_dir: str, iterations: int, threads: int, ev
     if ev is not None and status != "done":
         commands.append(eval_command(path, ev))
     path.mkdir(parents=True, exist_ok=True)
-    result = {"run_id": spec.run_id, "status_before": status, "commands": [shlex.join(c) for c in commands]}
+    result = {"run_id": spec.run_id, "status_before": status, "commands": [user_command(c) for c in commands]}
     env = {"OMP_NUM_THREADS": str(threads), "MKL_NUM_THREADS": str(threads)}
     with (path / "sweep.log").open("a") as log:
         for cmd in commands:
@@ -92,6 +92,11 @@ def execute_run(spec_dict: dict, run_dir: str, iterations: int, threads: int, ev
             result["status"] = "done" if commands else "skipped"
     result["wall_s"] = round(time.time() - start, 1)
     return result
+
+
+def user_command(cmd: list[str]) -> str:
+    """The command as a user would type it (``mapl ...`` rather than this interpreter's path)."""
+    return shlex.join(["mapl", *cmd[len(MAPL) :]] if cmd[: len(MAPL)] == MAPL else cmd)
 
 
 def _base_env() -> dict[str, str]:
@@ -118,7 +123,7 @@ def execute_job(name: str, job: dict[str, Any], runs_dir: str) -> dict[str, Any]
         log.write(f"\n$ {shlex.join(cmd)}\n")
         log.flush()
         rc = subprocess.run(cmd, stdout=log, stderr=subprocess.STDOUT).returncode
-    result = {"run_id": f"job:{name}", "commands": [shlex.join(cmd)], "wall_s": round(time.time() - start, 1)}
+    result = {"run_id": f"job:{name}", "commands": [user_command(cmd)], "wall_s": round(time.time() - start, 1)}
     if rc != 0:
         return {**result, "status": "failed", "returncode": rc, "error": _tail(out / "sweep.log")}
     return {**result, "status": "done"}
@@ -214,7 +219,7 @@ def _write_manifest(grid: Grid, runs: list[RunSpec], results: list[dict[str, Any
             old = {r["run_id"]: r for r in json.loads(path.read_text()).get("runs", [])}
         except (ValueError, KeyError, TypeError):
             old = {}
-    by_id = {r["run_id"]: r for r in results}
+    by_id = {r["run_id"]: {k: v for k, v in r.items() if v or k != "commands"} for r in results}
     entries = {}
     for spec in runs:
         entry = {**old.get(spec.run_id, {}), **asdict(spec), **by_id.get(spec.run_id, {})}
@@ -224,7 +229,7 @@ def _write_manifest(grid: Grid, runs: list[RunSpec], results: list[dict[str, Any
         entries.setdefault(key, value)
     for r in results:
         if r["run_id"].startswith("job:"):
-            entries[r["run_id"]] = r
+            entries[r["run_id"]] = {**old.get(r["run_id"], {}), **by_id[r["run_id"]]}
     manifest = {
         "grid": grid.name,
         "grid_file": grid.source,
