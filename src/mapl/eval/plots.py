@@ -45,7 +45,7 @@ def plot_learning_curves(
         if not curves:
             continue
         n = min(len(c[metric]) for c in curves)
-        ys = np.stack([_moving_average(c[metric][:n], smooth) for c in curves])
+        ys = np.stack([moving_average(c[metric][:n], smooth) for c in curves])
         xs = curves[0][x][:n]
         if x == "wall_time_s":
             xs = np.mean([c[x][:n] for c in curves], axis=0) / 60.0
@@ -65,7 +65,8 @@ def plot_learning_curves(
     return out
 
 
-def _moving_average(values: np.ndarray, window: int) -> np.ndarray:
+def moving_average(values: np.ndarray, window: int) -> np.ndarray:
+    """Trailing mean over `window` points (the first points average over what exists, padded with the first value)."""
     if window <= 1 or len(values) < window:
         return values
     kernel = np.ones(window) / window

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from mapl.eval.plots import _moving_average, read_metrics
+from mapl.eval.plots import moving_average, read_metrics
 
 TERRAIN_ORDER = ("plane", "waves", "stairs", "obstacles")
 METHOD_ORDER = ("mapl", "expert", "llm-reward", "lapp")
@@ -109,7 +109,7 @@ def _curve(ax, sweep: SweepRuns, runs: list[Run], metric: str, label: str, **sty
         return []
     n = min(len(c[metric]) for c in curves)
     window = smoothing_window(n)
-    mean, se = mean_se([_moving_average(c[metric][:n], window) for c in curves])
+    mean, se = mean_se([moving_average(c[metric][:n], window) for c in curves])
     xs = curves[0]["env_steps"][:n] / 1e6
     (line,) = ax.plot(xs, mean, label=f"{label} (n={len(curves)})", **style)
     if len(curves) > 1:
