@@ -95,7 +95,7 @@ def final_table(sweep: F.SweepRuns, fraction: float = 0.1) -> list[str]:
             if not finals:
                 cells.append("-")
                 continue
-            cell = f"{np.mean(finals):.3f} ± {_se(finals):.3f}"
+            cell = f"{np.mean(finals):.3f}" + (f" ± {_se(finals):.3f}" if len(finals) > 1 else "")
             if errors:
                 cell += f" (err {np.mean(errors):.2f} m/s)"
             cells.append(cell + f", n={len(finals)}")
