@@ -110,17 +110,28 @@ def _curve(ax, sweep: SweepRuns, runs: list[Run], metric: str, label: str, **sty
     n = min(len(c[metric]) for c in curves)
     window = smoothing_window(n)
     mean, se = mean_se([moving_average(c[metric][:n], window) for c in curves])
-    xs = curves[0]["env_steps"][:n] / 1e6
+    xs = curves[0]["env_steps"][:n] / STEP_UNIT[1]
     (line,) = ax.plot(xs, mean, label=f"{label} (n={len(curves)})", **style)
     if len(curves) > 1:
         ax.fill_between(xs, mean - se, mean + se, alpha=0.2, color=line.get_color())
     return [r.run_id for r in runs]
 
 
+#: env steps are plotted in millions, or in thousands for short runs (set per report by ``set_step_unit``)
+STEP_UNIT = ["M", 1e6]
+
+
+def set_step_unit(max_steps: float) -> None:
+    STEP_UNIT[:] = ["M", 1e6] if max_steps >= 1e6 else ["k", 1e3]
+
+
 def _finish(fig, axes, out: Path, ylabel: str) -> None:
+    from matplotlib.ticker import MaxNLocator
+
     for ax in np.atleast_1d(axes).ravel():
         if ax.has_data():
-            ax.set_xlabel("env steps (M)")
+            ax.xaxis.set_major_locator(MaxNLocator(5))
+            ax.set_xlabel(f"env steps ({STEP_UNIT[0]})")
             ax.set_ylabel(ylabel)
             ax.grid(alpha=0.3)
             ax.legend(fontsize=7)
