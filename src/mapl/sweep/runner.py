@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import csv
 import json
+import os
 import shlex
 import subprocess
 import sys
@@ -84,7 +85,7 @@ def execute_run(spec_dict: dict, run_dir: str, iterations: int, threads: int, ev
         for cmd in commands:
             log.write(f"\n$ {shlex.join(cmd)}\n")
             log.flush()
-            rc = subprocess.run(cmd, stdout=log, stderr=subprocess.STDOUT, env={**_base_env(), **env}).returncode
+            rc = subprocess.run(cmd, stdout=log, stderr=subprocess.STDOUT, env={**os.environ, **env}).returncode
             if rc != 0:
                 result.update(status="failed", returncode=rc, error=_tail(path / "sweep.log"))
                 break
@@ -97,12 +98,6 @@ def execute_run(spec_dict: dict, run_dir: str, iterations: int, threads: int, ev
 def user_command(cmd: list[str]) -> str:
     """The command as a user would type it (``mapl ...`` rather than this interpreter's path)."""
     return shlex.join(["mapl", *cmd[len(MAPL) :]] if cmd[: len(MAPL)] == MAPL else cmd)
-
-
-def _base_env() -> dict[str, str]:
-    import os
-
-    return dict(os.environ)
 
 
 def _tail(path: Path, lines: int = 5) -> str:
