@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import copy
 import hashlib
+import inspect
 import json
 import logging
 import os
@@ -451,7 +452,10 @@ def export_policy(
             "iteration": str(iteration),
             "spec": SPEC_FILE,
         }
-        export_onnx(actor.as_onnx(verbose=False).eval(), obs["dim"], onnx_path, opset, metadata)
+        # rsl-rl-lib 5.5.1 takes as_onnx(verbose), 5.5.2 takes no argument
+        takes_verbose = "verbose" in inspect.signature(actor.as_onnx).parameters
+        onnx_model = actor.as_onnx(verbose=False) if takes_verbose else actor.as_onnx()
+        export_onnx(onnx_model.eval(), obs["dim"], onnx_path, opset, metadata)
         export_torchscript(actor.as_jit().eval(), ts_path)
         group_dims = [env.num_obs] * len(groups)
         onnx_diff, ts_diff = verify_exports(actor, onnx_path, ts_path, group_dims)
