@@ -50,10 +50,10 @@ def plot_learning_curves(
         if x == "wall_time_s":
             xs = np.mean([c[x][:n] for c in curves], axis=0) / 60.0
         mean = ys.mean(axis=0)
-        ax.plot(xs, mean, label=f"{label} (n={len(curves)})")
+        (line,) = ax.plot(xs, mean, label=f"{label} (n={len(curves)})")
         if len(curves) > 1:
             se = ys.std(axis=0, ddof=1) / np.sqrt(len(curves))
-            ax.fill_between(xs, mean - se, mean + se, alpha=0.25)
+            ax.fill_between(xs, mean - se, mean + se, alpha=0.25, color=line.get_color())
     ax.set_xlabel({"env_steps": "env steps", "wall_time_s": "wall-clock minutes", "iteration": "PPO iteration"}[x])
     ax.set_ylabel(metric.replace("_", " "))
     ax.grid(alpha=0.3)
