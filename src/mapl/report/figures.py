@@ -51,6 +51,9 @@ class SweepRuns:
                 self.runs.append(Run(entry["run_id"], entry["method"], entry["terrain"], int(entry["seed"]),
                                      entry.get("variant", ""), path))  # fmt: skip
         self._metrics: dict[str, dict[str, np.ndarray]] = {}
+        last = [self.metrics(r)["env_steps"][-1] for r in self.runs if len(self.metrics(r).get("env_steps", []))]
+        # env steps are plotted in millions, or in thousands for short runs
+        self.step_unit = ("M", 1e6) if max(last, default=0) >= 1e6 else ("k", 1e3)
 
     def select(self, method: str | None = None, terrain: str | None = None, variant: str | None = "") -> list[Run]:
         def keep(r: Run) -> bool:
@@ -110,28 +113,20 @@ def _curve(ax, sweep: SweepRuns, runs: list[Run], metric: str, label: str, **sty
     n = min(len(c[metric]) for c in curves)
     window = smoothing_window(n)
     mean, se = mean_se([moving_average(c[metric][:n], window) for c in curves])
-    xs = curves[0]["env_steps"][:n] / STEP_UNIT[1]
+    xs = curves[0]["env_steps"][:n] / sweep.step_unit[1]
     (line,) = ax.plot(xs, mean, label=f"{label} (n={len(curves)})", **style)
     if len(curves) > 1:
         ax.fill_between(xs, mean - se, mean + se, alpha=0.2, color=line.get_color())
     return [r.run_id for r in runs]
 
 
-#: env steps are plotted in millions, or in thousands for short runs (set per report by ``set_step_unit``)
-STEP_UNIT = ["M", 1e6]
-
-
-def set_step_unit(max_steps: float) -> None:
-    STEP_UNIT[:] = ["M", 1e6] if max_steps >= 1e6 else ["k", 1e3]
-
-
-def _finish(fig, axes, out: Path, ylabel: str) -> None:
+def _finish(fig, axes, out: Path, ylabel: str, unit: tuple[str, float] = ("M", 1e6)) -> None:
     from matplotlib.ticker import MaxNLocator
 
     for ax in np.atleast_1d(axes).ravel():
         if ax.has_data():
             ax.xaxis.set_major_locator(MaxNLocator(5))
-            ax.set_xlabel(f"env steps ({STEP_UNIT[0]})")
+            ax.set_xlabel(f"env steps ({unit[0]})")
             ax.set_ylabel(ylabel)
             ax.grid(alpha=0.3)
             ax.legend(fontsize=7)
@@ -157,7 +152,7 @@ def training_curves(sweep: SweepRuns, out: Path) -> list[str]:
                            color=COLORS[method], linestyle="--" if method == "expert" else "-")  # fmt: skip
         ax.set_title(terrain)
     if used:
-        _finish(fig, axes, out, "linear velocity tracking")
+        _finish(fig, axes, out, "linear velocity tracking", sweep.step_unit)
     return used
 
 
@@ -186,7 +181,7 @@ def ablations(sweep: SweepRuns, out: Path) -> list[str]:
         ax.set_title(title)
     if not used:
         return []
-    _finish(fig, axes, out, "eval (expert) reward per step")
+    _finish(fig, axes, out, "eval (expert) reward per step", sweep.step_unit)
     return sorted(set(used))
 
 
@@ -244,7 +239,7 @@ def potential_difference(sweep: SweepRuns, out: Path) -> list[str]:
                                f"{label} {'with' if uses else 'without'} PD", color=COLORS[method],
                                linestyle="-" if uses else "--")  # fmt: skip
         ax.set_title(terrain)
-    _finish(fig, axes, out, "linear velocity tracking")
+    _finish(fig, axes, out, "linear velocity tracking", sweep.step_unit)
     return used
 
 
@@ -298,5 +293,5 @@ def lambda_sensitivity(sweep: SweepRuns, out: Path) -> list[str]:
         for v in chosen:
             used += _curve(ax, sweep, sweep.select("mapl", "plane", v), "expert_reward", f"lambda = {v.split('-')[-1]}")
         ax.set_title(f"lambda of {name}")
-    _finish(fig, axes, out, "eval (expert) reward per step")
+    _finish(fig, axes, out, "eval (expert) reward per step", sweep.step_unit)
     return sorted(set(used))

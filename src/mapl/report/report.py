@@ -135,7 +135,6 @@ def write_report(runs_dir: Path, out_dir: Path | None = None) -> Path:
     sweep = F.SweepRuns(runs_dir, manifest)
     if not sweep.runs:
         raise ConfigError(f"{runs_dir} holds no finished runs yet")
-    F.set_step_unit(max(float(sweep.metrics(r)["env_steps"][-1]) for r in sweep.runs if sweep.metrics(r)))
     out_dir = Path(out_dir or runs_dir / "report")
     out_dir.mkdir(parents=True, exist_ok=True)
     sweep_cmd = manifest.get("command") or f"mapl sweep {manifest.get('grid_file', 'GRID')}"
