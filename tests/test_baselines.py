@@ -212,3 +212,13 @@ def test_the_loopback_command_serves_reward_code_to_the_llm_reward_method(tmp_pa
     finally:
         proc.kill()
         proc.wait()
+
+
+def test_lapp_runs_with_the_llm_teacher_too(tmp_path):
+    run = tmp_path / "lapp-llm"
+    with LoopbackLLM() as server:
+        args = ["train", "--method", "lapp", "--iterations", "1", "--out", str(run), "--llm-base-url", server.base_url]
+        assert main([*args, *TINY_PREFS]) == 0
+        assert server.counts["answered"] >= 3  # 40 pairs in batches, K = 3 samples each
+    assert labelled_objectives(run) == {"lapp"}
+    assert config(run)["mapl"]["teacher"]["kind"] == "llm"
