@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from mapl.errors import ConfigError, MaplError
+from mapl.errors import ConfigError, MaplError, config_from_dict
 from mapl.methods.reward_code import ENTRY_POINT, NUMPY_FUNCTIONS, RewardCodeError, extract_code
 from mapl.methods.sandbox import RewardSandbox
 from mapl.prefs.objectives import load_objectives
@@ -63,12 +63,7 @@ class LLMRewardConfig:
 
 
 def llm_reward_config_from_dict(data: dict[str, Any] | None) -> LLMRewardConfig:
-    data = dict(data or {})
-    unknown = set(data) - set(LLMRewardConfig.__dataclass_fields__)
-    if unknown:
-        raise ConfigError(f"unknown llm_reward config keys {sorted(unknown)}; valid: "
-                          f"{sorted(LLMRewardConfig.__dataclass_fields__)}")  # fmt: skip
-    return LLMRewardConfig(**data)
+    return config_from_dict(LLMRewardConfig, data, "llm_reward")
 
 
 FIELD_SHAPES: dict[str, tuple[int, ...]] = {name: shape for name, (shape, _, _) in FIELDS.items()}

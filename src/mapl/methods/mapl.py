@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from mapl.errors import ConfigError, MaplError
+from mapl.errors import ConfigError, MaplError, config_from_dict
 from mapl.prefs.buffer import TrajectoryBuffer
 from mapl.prefs.labeler import Labeler, LabelSettings
 from mapl.prefs.objectives import load_objectives
@@ -315,9 +315,4 @@ def load_scorer(path: Path) -> PreferenceScorer:
 
 
 def mapl_config_from_dict(data: dict[str, Any] | None) -> MaplConfig:
-    data = dict(data or {})
-    known = set(MaplConfig.__dataclass_fields__)
-    unknown = set(data) - known
-    if unknown:
-        raise ConfigError(f"unknown mapl config keys {sorted(unknown)}; valid: {sorted(known)}")
-    return MaplConfig(**data)
+    return config_from_dict(MaplConfig, data, "mapl")

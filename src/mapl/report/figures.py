@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 from collections import defaultdict
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -138,22 +139,33 @@ def _finish(fig, axes, out: Path, ylabel: str, unit: tuple[str, float] = ("M", 1
     _plt().close(fig)
 
 
-def training_curves(sweep: SweepRuns, out: Path) -> list[str]:
-    """Fig. 3: velocity tracking during training, one panel per terrain, one line per method."""
-    terrains = sweep.terrains()
+def _per_terrain(sweep: SweepRuns, out: Path, terrains: list[str], draw: Callable[[Any, str], list[str]]) -> list[str]:
+    """One tracking-curve panel per terrain; ``draw(ax, terrain)`` adds the lines and returns the runs used."""
     if not terrains:
         return []
-    plt = _plt()
-    fig, axes = plt.subplots(1, len(terrains), figsize=(4.2 * len(terrains), 3.4), squeeze=False)
+    fig, axes = _plt().subplots(1, len(terrains), figsize=(4.2 * len(terrains), 3.4), squeeze=False)
     used: list[str] = []
     for ax, terrain in zip(axes[0], terrains, strict=True):
+        used += draw(ax, terrain)
+        ax.set_title(terrain)
+    if not used:
+        _plt().close(fig)
+        return []
+    _finish(fig, axes, out, "linear velocity tracking", sweep.step_unit)
+    return used
+
+
+def training_curves(sweep: SweepRuns, out: Path) -> list[str]:
+    """Fig. 3: velocity tracking during training, one panel per terrain, one line per method."""
+
+    def draw(ax, terrain: str) -> list[str]:
+        used: list[str] = []
         for method in METHOD_ORDER:
             used += _curve(ax, sweep, sweep.select(method, terrain), tracking_metric(terrain), METHOD_LABEL[method],
                            color=COLORS[method], linestyle="--" if method == "expert" else "-")  # fmt: skip
-        ax.set_title(terrain)
-    if used:
-        _finish(fig, axes, out, "linear velocity tracking", sweep.step_unit)
-    return used
+        return used
+
+    return _per_terrain(sweep, out, sweep.terrains(), draw)
 
 
 ABLATION_PANELS = (
@@ -225,22 +237,18 @@ POTENTIAL_PAIRS = (("mapl", "score", True), ("lapp", "potential", False), ("llm-
 
 def potential_difference(sweep: SweepRuns, out: Path) -> list[str]:
     """Fig. 6: each method with (solid) and without (dashed) the potential difference, per terrain."""
-    terrains = [t for t in sweep.terrains() if any(sweep.select(m, t, v) for m, v, _ in POTENTIAL_PAIRS)]
-    if not terrains:
-        return []
-    plt = _plt()
-    fig, axes = plt.subplots(1, len(terrains), figsize=(4.2 * len(terrains), 3.4), squeeze=False)
-    used: list[str] = []
-    for ax, terrain in zip(axes[0], terrains, strict=True):
+
+    def draw(ax, terrain: str) -> list[str]:
+        used: list[str] = []
         for method, flipped, base_uses in POTENTIAL_PAIRS:
-            label = METHOD_LABEL[method]
             for variant, uses in (("", base_uses), (flipped, not base_uses)):
                 used += _curve(ax, sweep, sweep.select(method, terrain, variant), tracking_metric(terrain),
-                               f"{label} {'with' if uses else 'without'} PD", color=COLORS[method],
+                               f"{METHOD_LABEL[method]} {'with' if uses else 'without'} PD", color=COLORS[method],
                                linestyle="-" if uses else "--")  # fmt: skip
-        ax.set_title(terrain)
-    _finish(fig, axes, out, "linear velocity tracking", sweep.step_unit)
-    return used
+        return used
+
+    terrains = [t for t in sweep.terrains() if any(sweep.select(m, t, v) for m, v, _ in POTENTIAL_PAIRS)]
+    return _per_terrain(sweep, out, terrains, draw)
 
 
 def posture(sweep: SweepRuns, out: Path) -> list[str]:

@@ -169,7 +169,7 @@ def build_mapl_config(args: argparse.Namespace, overrides: dict[str, Any]) -> di
 
     from mapl.methods.lapp import LAPP_DEFAULTS
     from mapl.methods.mapl import CPU_SCORER, mapl_config_from_dict
-    from mapl.prefs.cli import _key_values, teacher_settings
+    from mapl.prefs.cli import _key_values
 
     data: dict[str, Any] = {"scorer": dict(CPU_SCORER)} if args.preset == "cpu" else {}
     if args.method == "lapp":
@@ -185,14 +185,21 @@ def build_mapl_config(args: argparse.Namespace, overrides: dict[str, Any]) -> di
         "reward_mode": args.reward_mode,
     }
     data.update({k: v for k, v in flags.items() if v is not None})
+    _objective_and_teacher_flags(args, data)
+    if args.lambdas:
+        data["lambdas"] = _key_values(args.lambdas.split(","), "--lambdas")
+    return asdict(mapl_config_from_dict(data))
+
+
+def _objective_and_teacher_flags(args: argparse.Namespace, data: dict[str, Any]) -> None:
+    """--objectives, --objective-file and the teacher options, shared by the preference and code methods."""
+    from mapl.prefs.cli import teacher_settings
+
     if args.objectives:
         data["objectives"] = [n.strip() for n in args.objectives.split(",") if n.strip()]
     if args.objective_file:
         data["objective_files"] = [str(Path(f).resolve()) for f in args.objective_file]
-    if args.lambdas:
-        data["lambdas"] = _key_values(args.lambdas.split(","), "--lambdas")
     data["teacher"] = teacher_settings(args)
-    return asdict(mapl_config_from_dict(data))
 
 
 def build_llm_reward_config(args: argparse.Namespace, overrides: dict[str, Any]) -> dict[str, Any]:
@@ -200,18 +207,13 @@ def build_llm_reward_config(args: argparse.Namespace, overrides: dict[str, Any])
     from dataclasses import asdict
 
     from mapl.methods.llm_reward import llm_reward_config_from_dict
-    from mapl.prefs.cli import teacher_settings
 
     data = dict(overrides)
     if args.reward_mode:
         data["reward_mode"] = args.reward_mode
-    if args.objectives:
-        data["objectives"] = [n.strip() for n in args.objectives.split(",") if n.strip()]
-    if args.objective_file:
-        data["objective_files"] = [str(Path(f).resolve()) for f in args.objective_file]
     if args.reward_code:
         data["code_file"] = str(args.reward_code.resolve())
-    data["teacher"] = teacher_settings(args)
+    _objective_and_teacher_flags(args, data)
     return asdict(llm_reward_config_from_dict(data))
 
 
