@@ -30,6 +30,7 @@ MAX_CODE_CHARS = 20_000
 MAX_NODES = 5_000
 MAX_STRING = 200
 MAX_INT_EXPONENT = 16
+MAX_NESTING = 100  # syntax-tree depth; real reward code stays below 30, and deeper trees strain the compiler
 
 #: numpy functions the code may call as ``np.NAME`` (pure functions of arrays; none allocates from a shape).
 NUMPY_FUNCTIONS = frozenset(
@@ -77,9 +78,9 @@ def extract_code(reply: str) -> str:
     if blocks:
         return blocks[0]
     try:
-        ast.parse(reply)
+        _parse(reply)
         return reply.strip()  # bare code, constants and helpers included
-    except SyntaxError:
+    except RewardCodeError:
         start = reply.find(f"def {ENTRY_POINT}")  # prose around unfenced code: keep from the function on
         return reply[start:].strip() if start >= 0 else reply.strip()
 
@@ -88,15 +89,37 @@ def validate(source: str, fields: Iterable[str]) -> ast.Module:
     """Parse and check ``source`` against the allow-list; raises ``RewardCodeError`` naming the line."""
     if len(source) > MAX_CODE_CHARS:
         raise RewardCodeError(f"the code is {len(source)} characters long; the limit is {MAX_CODE_CHARS}")
-    try:
-        tree = ast.parse(source, mode="exec")
-    except SyntaxError as exc:
-        raise RewardCodeError(f"syntax error at line {exc.lineno}: {exc.msg}") from None
-    nodes = sum(1 for _ in ast.walk(tree))
+    tree = _parse(source)
+    nodes, depth = _size(tree)
     if nodes > MAX_NODES:
         raise RewardCodeError(f"the code has {nodes} syntax nodes; the limit is {MAX_NODES}")
+    if depth > MAX_NESTING:
+        raise RewardCodeError(f"the code nests {depth} levels deep; the limit is {MAX_NESTING} (split expressions)")
     _Checker(frozenset(fields)).check_module(tree)
     return tree
+
+
+def _parse(source: str) -> ast.Module:
+    """The syntax tree of ``source``; code too deeply nested for Python's parser is refused like bad syntax."""
+    try:
+        return ast.parse(source, mode="exec")
+    except SyntaxError as exc:
+        where = f" at line {exc.lineno}" if exc.lineno else ""
+        raise RewardCodeError(f"syntax error{where}: {exc.msg}") from None
+    except (RecursionError, MemoryError):  # the parser's own stack: a very long chain or deep nesting
+        raise RewardCodeError("the code is nested too deeply for Python's parser (split long expressions)") from None
+    except ValueError as exc:  # e.g. a null byte
+        raise RewardCodeError(f"the code cannot be parsed: {exc}") from None
+
+
+def _size(tree: ast.AST) -> tuple[int, int]:
+    """Node count and depth of a syntax tree, without recursion (the tree may be hostile)."""
+    nodes, deepest, todo = 0, 0, [(tree, 1)]
+    while todo:
+        node, depth = todo.pop()
+        nodes, deepest = nodes + 1, max(deepest, depth)
+        todo.extend((child, depth + 1) for child in ast.iter_child_nodes(node))
+    return nodes, deepest
 
 
 class _Checker:
@@ -235,11 +258,17 @@ class _Checker:
         self.fail(node, "only functions named directly can be called")
 
     def power(self, node: ast.BinOp) -> None:
+        """Small literal exponents only when both sides are constants, and no power of a power: Python's
+        integers never overflow, so ``9 ** 9 ** 9`` would run until the worker's time limit."""
+        if any(isinstance(side, ast.BinOp) and isinstance(side.op, ast.Pow) for side in (node.left, node.right)):
+            self.fail(node, "a power of a power is not allowed (compute the exponent first, or use np.power)")
         exp = node.right
         if isinstance(exp, ast.UnaryOp) and isinstance(exp.operand, ast.Constant):
             exp = exp.operand
         if isinstance(exp, ast.Constant) and isinstance(exp.value, int | float) and abs(exp.value) > MAX_INT_EXPONENT:
             self.fail(node, f"exponents above {MAX_INT_EXPONENT} are not allowed")
+        if _constant(node.left) and not isinstance(exp, ast.Constant):
+            self.fail(node, "a constant raised to a computed exponent is not allowed (use np.power)")
 
     def subscript(self, node: ast.Subscript) -> None:
         key = node.slice
@@ -266,6 +295,12 @@ class _Checker:
     def name(self, node: ast.AST, name: str) -> None:
         if name.startswith("_"):
             self.fail(node, f"names starting with '_' are not allowed ({name!r})")
+
+
+def _constant(node: ast.AST) -> bool:
+    """True for an expression of literals only (no names, calls or subscripts)."""
+    return all(isinstance(sub, ast.Constant | ast.BinOp | ast.UnaryOp | ast.operator | ast.unaryop)
+               for sub in ast.walk(node))  # fmt: skip
 
 
 def _kind(node: ast.AST) -> str:

@@ -2,10 +2,11 @@
 
 The same for every teacher. Per (query, batch of pairs) a job asks K samples; each sample's reply is cached the
 moment it arrives, then parsed; an incomplete reply is re-asked (at most ``max_reasks`` times, each re-ask its
-own cached conversation) and the most complete answer is kept. When all K samples of a job are in, the votes
-are written in one transaction. A job with a sample that got no reply at all (the transport gave up) writes
-nothing and is recorded as failed, so that a later run asks just the missing samples. Requests run in a thread
-pool of the teacher's ``concurrency``; only this thread touches the store.
+own cached conversation) and the most complete answer is kept. A reply the parser cannot read (too large, or a
+parser failure) is marked so in the store: a rerun re-asks instead of reading it again. When all K samples of
+a job are in, the votes are written in one transaction. A job with a sample that got no reply at all (the
+transport gave up) writes nothing and is recorded as failed, so that a later run asks just the missing
+samples. Requests run in a thread pool of the teacher's ``concurrency``; only this thread touches the store.
 """
 
 from __future__ import annotations
@@ -20,13 +21,14 @@ from dataclasses import dataclass, field
 import numpy as np
 from tqdm import tqdm
 
-from mapl.prefs.parsing import RECOVERED_KINDS, ParseResult, parse_reply
+from mapl.prefs.parsing import MISSING, RECOVERED_KINDS, TOO_LARGE, ParseResult, parse_reply
 from mapl.prefs.prompts import PairBatch, Prompt, Query, reask, render
 from mapl.prefs.store import LabelRows, LabelStore
 from mapl.prefs.teacher import FatalTeacherError, Reply, Request, Teacher, TeacherError
 from mapl.prefs.votes import vote
 
 log = logging.getLogger("mapl.prefs")
+UNREADABLE = "unreadable_reply"  # the parser failed on it: marked in the store and never read again
 
 
 @dataclass(frozen=True)
@@ -50,7 +52,7 @@ class LabelSummary:
     cache_hits: int = 0  # replies served from the store instead
     reasks: int = 0
     labels_written: int = 0
-    pairs_without_label: int = 0  # (pair, objective) with no usable vote
+    pairs_without_label: int = 0  # (pair, objective) with no usable vote, failed batches included
     reply_issues: Counter = field(default_factory=Counter)
     transport_failures: Counter = field(default_factory=Counter)
     teacher: dict = field(default_factory=dict)
@@ -83,7 +85,11 @@ class LabelSummary:
             if counter:
                 out.append(f"{title}: " + ", ".join(f"{k} {v}" for k, v in sorted(counter.items())))
         if errors:
-            out.append("HTTP errors (retried): " + ", ".join(f"{k} {v}" for k, v in sorted(errors.items())))
+            out.append(
+                "HTTP errors: "
+                + ", ".join(f"{k} {v}" for k, v in sorted(errors.items()))
+                + f" ({int(t.get('retries', 0))} retried)"
+            )
         if self.stopped:
             out.append(f"stopped early: {self.stopped}")
         out.append(f"time: {self.seconds:.1f} s")
@@ -253,7 +259,7 @@ class Labeler:
     def _consume(self, slot: _Slot, text: str) -> bool:
         """Parse a reply into the slot; True when the slot is settled, else its prompt is now a re-ask."""
         query, n = slot.job.query, len(slot.job.batch)
-        result = parse_reply(text, n, query.outputs)
+        result = self._read(slot, text)
         for issue in result.issues:
             self._summary.reply_issues[issue] += 1
         if slot.best is None or result.found > slot.best.found:
@@ -267,6 +273,25 @@ class Labeler:
         self._summary.reasks += 1
         slot.prompt = reask(slot.prompt, text, result.reason, query, n)
         return False
+
+    def _read(self, slot: _Slot, text: str) -> ParseResult:
+        """The reply's answers; one that cannot be read is marked so, and no later run reads it again."""
+        key = (slot.job.model, slot.prompt.hash, slot.sample)
+        outputs, n = slot.job.query.outputs, len(slot.job.batch)
+        reason = self.store.unusable_reason(*key)
+        if reason is None:
+            try:
+                result = parse_reply(text, n, outputs)
+            except Exception as exc:  # a parser bug must cost one answer, not the run
+                reason = f"{UNREADABLE} ({type(exc).__name__})"
+            else:
+                if TOO_LARGE not in result.issues:
+                    return result
+                reason = TOO_LARGE
+            self.store.mark_unusable(*key, reason)
+            log.warning("reply marked unusable (%s) for %s", reason, slot.job.query.name)
+        kind = TOO_LARGE if reason == TOO_LARGE else UNREADABLE
+        return ParseResult(np.full((len(outputs), n), MISSING, np.int8), [kind])
 
     def _close(self, slot: _Slot, state: str) -> None:
         slot.state = state
@@ -284,6 +309,7 @@ class Labeler:
         self._bar.update()
         if "failed" in states:
             s.batches_failed += 1
+            s.pairs_without_label += len(job.batch) * len(job.query.outputs)
             kinds = ",".join(sorted({slot.error for slot in job.slots if slot.error}))
             self.store.record_failure(self._run_id, job.query.name, job.prompt.hash, job.batch.pair_ids, kinds)
             return

@@ -4,7 +4,11 @@ A reply should be a JSON array of n values in {0, 1, 2} (a JSON object of such a
 query). Accepted with a note: code fences, prose around the JSON, trailing commas, values written as "1" or 1.0,
 an object holding exactly one fitting array. Partly usable: truncated JSON (the values before the cut, each at
 its own position) and out-of-range values (that position is missing). Unusable: no array, an array of the wrong
-length (which pair is missing is unknowable), several different candidate arrays.
+length (which pair is missing is unknowable), several different candidate arrays, a reply longer than
+``MAX_REPLY_CHARS`` (refused before it is read).
+
+Replies are untrusted, so reading one is linear in its size and never recurses on its nesting: one pass finds
+the bracketed spans, and only spans nested at most ``MAX_DEPTH`` deep are handed to the JSON decoder.
 """
 
 from __future__ import annotations
@@ -17,6 +21,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 MISSING = -1
+MAX_REPLY_CHARS = 100_000  # about 25k tokens: far above any answer, far below what hurts to scan
+MAX_DEPTH = 3  # the deepest fitting answer: {"objective": [[0, 1, ...]]}
 
 # kinds of trouble, counted in the run summary
 EMPTY = "empty_reply"
@@ -29,11 +35,12 @@ BAD_VALUE = "bad_value"
 NO_ARRAY = "no_array"
 AMBIGUOUS = "ambiguous"
 MISSING_OBJECTIVE = "missing_objective"
+TOO_LARGE = "too_large"
 RECOVERED_KINDS = (FENCED, PROSE, TRAILING_COMMA)
 
 _FENCE = re.compile(r"```[A-Za-z0-9_+-]*[ \t]*\n?(.*?)(?:```|\Z)", re.DOTALL)
 _TRAILING = re.compile(r",(\s*[\]}])")
-_DECODER = json.JSONDecoder()
+_SPECIAL = re.compile(r'[\[\]{}"\\]')
 
 
 @dataclass
@@ -111,49 +118,110 @@ def _multi(obj: object, n: int, outputs: Sequence[str], issues: list[str]) -> np
     return out if hit else None
 
 
-def _candidates(text: str) -> tuple[list[object], bool]:
-    """JSON values decoded from ``text``: the whole of it (flag True), else each array/object found in it."""
+def _spans(text: str) -> tuple[list[int], list[int], list[int], list[int]]:
+    """Every balanced ``[...]`` or ``{...}`` of ``text``, in one pass over its brackets, quotes and backslashes:
+    starts, ends (-1: never closed), nesting depths and parents (-1: none), in order of their start.
+
+    Strings are skipped only inside brackets, so a stray quote in prose hides nothing. Plain lists of ints
+    keep a hostile reply of 10^5 brackets from making 10^5 objects for the garbage collector to walk.
+    """
+    starts: list[int] = []
+    ends: list[int] = []
+    depths: list[int] = []
+    parents: list[int] = []
+    stack: list[int] = []
+    closers: list[str] = []
+    in_string, skip = False, -1
+    for m in _SPECIAL.finditer(text):
+        i, ch = m.start(), m.group()
+        if i == skip:  # the character after a backslash in a string
+            continue
+        if in_string:
+            if ch == "\\":
+                skip = i + 1
+            elif ch == '"':
+                in_string = False
+        elif ch in "[{":
+            parents.append(stack[-1] if stack else -1)
+            stack.append(len(starts))
+            closers.append("]" if ch == "[" else "}")
+            starts.append(i)
+            ends.append(-1)
+            depths.append(1)
+        elif not stack:
+            continue
+        elif ch == '"':
+            in_string = True
+        elif ch == closers[-1]:
+            j = stack.pop()
+            closers.pop()
+            ends[j] = i + 1
+            if stack:
+                depths[stack[-1]] = max(depths[stack[-1]], depths[j] + 1)
+    return starts, ends, depths, parents
+
+
+def _decode(fragment: str) -> tuple[object, bool]:
+    """``(value, True)`` for a JSON fragment (the caller has checked its depth), else ``(None, False)``."""
     try:
-        return [json.loads(text)], True
-    except ValueError:
-        pass
-    found, pos = [], 0
-    while True:
-        starts = [i for i in (text.find("[", pos), text.find("{", pos)) if i >= 0]
-        if not starts:
-            return found, False
-        start = min(starts)
-        try:
-            value, end = _DECODER.raw_decode(text, start)
-            found.append(value)
-            pos = end
-        except ValueError:
-            pos = start + 1
+        return json.loads(fragment), True
+    except (ValueError, RecursionError):
+        return None, False
 
 
-def _prefix(text: str, n: int) -> np.ndarray | None:
-    """Values before the cut of a truncated array ``[a, b, c, d`` (the last, maybe cut, token is dropped)."""
+def _candidates(text: str) -> tuple[list[object], bool]:
+    """JSON values decoded from ``text``: the whole of it (flag True), else each array/object found in it.
+
+    The outermost spans are tried first; one nested deeper than ``MAX_DEPTH`` is not decoded, and one that is
+    too deep or does not decode gives way to the spans inside it. So no character is decoded more than
+    ``MAX_DEPTH`` times and the JSON decoder never recurses deeper than that.
+    """
+    starts, ends, depths, parents = _spans(text)
+    covered = bytearray(len(starts))  # inside a span that decoded
+    found: list[object] = []
+    whole = False
+    for j, parent in enumerate(parents):
+        if parent >= 0 and covered[parent]:
+            covered[j] = 1
+        elif ends[j] >= 0 and depths[j] <= MAX_DEPTH:
+            value, ok = _decode(text[starts[j] : ends[j]])
+            if ok:
+                covered[j] = 1
+                found.append(value)
+                whole = whole or (starts[j], ends[j]) == (0, len(text))
+    return found, whole and len(found) == 1
+
+
+def _prefix(text: str, n: int, issues: list[str]) -> np.ndarray | None:
+    """Values before the cut of a truncated array ``[a, b, c, d`` (the last, maybe cut, token is dropped).
+
+    Each comma promises one more element, so an array showing ``n`` commas or more is too long, however it
+    would have ended: that is a wrong length, not ``n`` answers.
+    """
     start = text.find("[")
     if start < 0:
         return None
     rest = text[start + 1 :]
-    close = rest.find("]")
-    if close >= 0:  # a complete array: decoding it failed for another reason
+    if "]" in rest:  # a complete array: decoding it failed for another reason
+        return None
+    tokens = rest.split(",")
+    if len(tokens) > n:
+        issues.append(WRONG_LENGTH)
         return None
     out = []
-    for tok in rest.split(",")[:-1]:
+    for tok in tokens[:-1]:
         tok = tok.strip().strip('"')
         if tok not in ("0", "1", "2"):
             break
         out.append(int(tok))
-    if not out or len(out) > n:
+    if not out:
         return None
     full = np.full(n, MISSING, np.int8)
     full[: len(out)] = out
     return full
 
 
-def _multi_prefix(text: str, n: int, outputs: Sequence[str]) -> np.ndarray | None:
+def _multi_prefix(text: str, n: int, outputs: Sequence[str], issues: list[str]) -> np.ndarray | None:
     """A truncated object of arrays: complete arrays as they are, the cut one up to its cut."""
     out = np.full((len(outputs), n), MISSING, np.int8)
     for i, name in enumerate(outputs):
@@ -162,13 +230,13 @@ def _multi_prefix(text: str, n: int, outputs: Sequence[str]) -> np.ndarray | Non
             continue
         rest = text[m.end() - 1 :]
         close = rest.find("]")
-        if close >= 0:
-            try:
-                vals = _single(json.loads(rest[: close + 1]), n, [])
-            except ValueError:
-                vals = None
+        if close < 0:
+            vals = _prefix(rest, n, issues)
+        elif rest.count("[", 0, close) + rest.count("{", 0, close) <= MAX_DEPTH:
+            value, ok = _decode(rest[: close + 1])
+            vals = _single(value, n, []) if ok else None
         else:
-            vals = _prefix(rest, n)
+            vals = None
         if vals is not None:
             out[i] = vals
     return out if np.any(out >= 0) else None
@@ -180,6 +248,8 @@ def parse_reply(text: str | None, n: int, outputs: Sequence[str] = ("label",)) -
     empty = np.full((k, n), MISSING, np.int8)
     if not text or not text.strip():
         return ParseResult(empty, [EMPTY])
+    if len(text) > MAX_REPLY_CHARS:
+        return ParseResult(empty, [TOO_LARGE])
     notes: list[str] = []  # recoverable formatting trouble
     body = text.strip()
     fenced = [f.strip() for f in _FENCE.findall(body) if f.strip()]
@@ -209,7 +279,9 @@ def parse_reply(text: str | None, n: int, outputs: Sequence[str] = ("label",)) -
         values, issues = next(iter(fits.values()))
         return ParseResult(values, [*notes, *issues])
     for src in sources:
-        part = _prefix(src, n) if k == 1 else _multi_prefix(src, n, outputs)
+        cut: list[str] = []
+        part = _prefix(src, n, cut) if k == 1 else _multi_prefix(src, n, outputs, cut)
         if part is not None:
-            return ParseResult(part.reshape(k, n), [*notes, TRUNCATED])
+            return ParseResult(part.reshape(k, n), [*notes, TRUNCATED, *cut])
+        misfits += [TRUNCATED, *cut] if cut else []
     return ParseResult(empty, [*notes, *(dict.fromkeys(misfits) or [NO_ARRAY])])

@@ -31,6 +31,7 @@ OVERALL = "overall"
 SOSQ_ERROR_RATE = 0.37  # paper Table (ranking accuracy): SOSQ overall 63%
 CONTROL_HZ = 50.0
 DECIMALS = 3
+MAX_ECHO_CHARS = 2_000  # of an unusable reply quoted back in a re-ask
 
 DEFAULT_ROLE = (
     "You are a robotics engineer who specialises in analysing and comparing trajectories of a Unitree Go2 "
@@ -247,7 +248,7 @@ def reask(prompt: Prompt, reply: str, reason: str, query: Query, pairs: int) -> 
         expect = f"a JSON array of exactly {pairs} values"
     messages = (
         *prompt.messages,
-        {"role": "assistant", "content": reply if reply.strip() else "(no answer)"},
+        {"role": "assistant", "content": _echo(reply)},
         {
             "role": "user",
             "content": f"Your reply could not be used ({reason}). Reply again with ONLY {expect}, each 0, 1 or 2, "
@@ -255,6 +256,13 @@ def reask(prompt: Prompt, reply: str, reason: str, query: Query, pairs: int) -> 
         },
     )
     return Prompt(messages, prompt_hash(messages))
+
+
+def _echo(reply: str) -> str:
+    """The unusable reply as it goes back into the conversation: cut, so a long one cannot fill the context."""
+    if not reply.strip():
+        return "(no answer)"
+    return reply if len(reply) <= MAX_ECHO_CHARS else reply[:MAX_ECHO_CHARS] + "\n[... reply cut ...]"
 
 
 def prompt_hash(messages: Sequence[dict[str, str]]) -> str:

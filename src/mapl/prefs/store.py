@@ -56,6 +56,12 @@ CREATE TABLE failures (
 CREATE TABLE runs (
     run_id INTEGER PRIMARY KEY, started REAL NOT NULL, finished REAL, settings TEXT NOT NULL, summary TEXT);
 """
+# Added after schema 1 shipped; created on open, so older stores gain it without a version bump.
+UNUSABLE_TABLE = """
+CREATE TABLE IF NOT EXISTS unusable_replies (
+    model TEXT NOT NULL, prompt_hash TEXT NOT NULL, sample INTEGER NOT NULL, reason TEXT NOT NULL,
+    created REAL NOT NULL, PRIMARY KEY (model, prompt_hash, sample));
+"""
 
 LABEL_COLUMNS = (
     "pair_id",
@@ -171,6 +177,7 @@ class LabelStore:
         con.execute("PRAGMA journal_mode=WAL")
         con.execute("PRAGMA synchronous=NORMAL")
         con.execute("PRAGMA foreign_keys=ON")
+        con.execute(UNUSABLE_TABLE)
 
     def close(self) -> None:
         self._con.close()
@@ -327,6 +334,22 @@ class LabelStore:
                 (model, prompt_hash, sample, reply.text, reply.prompt_tokens, reply.completion_tokens,
                  reply.finish_reason, time.time()),
             )  # fmt: skip
+
+    def mark_unusable(self, model: str, prompt_hash: str, sample: int, reason: str) -> None:
+        """Remember that a cached reply cannot be read, so that a rerun re-asks instead of reading it again."""
+        with self._tx() as con:
+            con.execute(
+                "INSERT OR REPLACE INTO unusable_replies VALUES (?, ?, ?, ?, ?)",
+                (model, prompt_hash, sample, reason[:200], time.time()),
+            )
+
+    def unusable_reason(self, model: str, prompt_hash: str, sample: int) -> str | None:
+        """Why a cached reply was marked unusable, or None."""
+        row = self._con.execute(
+            "SELECT reason FROM unusable_replies WHERE model = ? AND prompt_hash = ? AND sample = ?",
+            (model, prompt_hash, sample),
+        ).fetchone()
+        return None if row is None else row[0]
 
     def count_replies(self) -> int:
         return self._con.execute("SELECT count(*) FROM replies").fetchone()[0]
