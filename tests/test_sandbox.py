@@ -70,7 +70,13 @@ def test_the_sandbox_process_is_locked_down():
     with RewardSandbox(BENIGN_ARRAY, FIELD_SHAPES) as sb:
         assert {"RLIMIT_FSIZE", "RLIMIT_NOFILE", "RLIMIT_AS"} <= set(sb.limits)
         if os.getuid() == 0:
-            assert "uid nobody" in sb.limits
+            assert {"chroot", "uid nobody"} <= set(sb.limits)
+
+
+def test_numpy_warnings_after_the_chroot_do_not_break_a_call():
+    with RewardSandbox(fn("return np.log(s['roll'] - 10.0) + np.sqrt(s['roll'] - 10.0)"), FIELD_SHAPES) as sb:
+        reward, _ = sb(record())
+    assert np.isnan(reward).all()
 
 
 def test_extracts_the_fenced_function_from_prose():
@@ -101,6 +107,9 @@ RUNTIME_BROKEN = {
     "wrong shape": (fn("return s['base_lin_vel']"), r"shape \(64, 3\)"),
     "raises": (fn("k = 'rol' + 'l'\nreturn s[k + 'x']"), "KeyError"),
     "division by a list": (fn("return s['roll'] / [1, 2]"), "ValueError|operands"),
+    "integer division by zero": (fn("n = len(s['roll'])\nreturn s['roll'] + n // (n - n)"), "ZeroDivisionError"),
+    "unknown dtype": (fn("return s['roll'].astype('nonsense')"), "TypeError: data type 'nonsense' not understood"),
+    "bad axis": (fn("return np.sum(s['roll'], axis=3)"), "AxisError: axis 3 is out of bounds"),
 }
 
 
@@ -187,7 +196,10 @@ HOSTILE_RUNTIME = {
         "x = np.zeros_like(s['roll']).reshape(1, -1) * np.ones_like(s['roll']).reshape(-1, 1)\n"
         "y = x.reshape(-1, 1) * x.reshape(1, -1)\nreturn s['roll']"
     ),  # fmt: skip
-    "big integer power": fn("x = 9 ** 9 ** 9\nreturn s['roll']"),
+    "big integer powers": fn(
+        "a = 999999999999\nb = a ** 16\nc = b ** 16\nd = c ** 16\ne = d ** 16\nf = e ** 16\n"
+        "g = f ** 16\nreturn s['roll']"
+    ),  # fmt: skip
 }
 
 

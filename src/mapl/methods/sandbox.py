@@ -1,11 +1,12 @@
 """Run untrusted reward code in a separate, locked-down process, one batched call per env step.
 
 Two walls: ``reward_code.validate`` refuses anything outside a small loop-free numpy subset before the code
-leaves this process; the worker (``sandbox_worker.py``) then runs it with an empty environment, in an empty
-directory, as ``nobody`` when started by root, under resource limits, with restricted builtins and only the
-allow-listed numpy functions. Every call has a wall-clock limit; a worker that overruns, dies or answers
-malformed bytes is killed and reported. Results come back as raw float64 bytes (never pickles) and are
-checked for shape here.
+leaves this process; the worker (``sandbox_worker.py``) then runs it with an empty environment, with an empty
+directory as its filesystem root (``chroot``) and as ``nobody`` when started by root, under a Landlock ruleset
+that allows no filesystem access where the kernel has Landlock, under resource limits, with restricted
+builtins and only the allow-listed numpy functions (``limits`` names the layers that took effect). Every call
+has a wall-clock limit; a worker that overruns, dies or answers malformed bytes is killed and reported.
+Results come back as raw float64 bytes (never pickles) and are checked for shape here.
 """
 
 from __future__ import annotations
@@ -40,15 +41,15 @@ class RewardSandbox:
         memory_mb: int = 1024,
         startup_timeout_s: float = 60.0,
     ):
-        validate(source, fields)
+        self._validate(source, fields)
         self.fields = {name: tuple(shape) for name, shape in fields.items()}
         self.width = sum(int(np.prod(s)) if s else 1 for s in self.fields.values())
         self.timeout_s = float(timeout_s)
-        self._dir = tempfile.mkdtemp(prefix="mapl-sandbox-")
+        self._dir = tempfile.mkdtemp(prefix="mapl-sandbox-")  # the worker's root when started by root
         os.chmod(self._dir, 0o755)
         env = {"PATH": "/usr/bin:/bin", "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
         self._proc = subprocess.Popen(
-            [sys.executable, "-I", str(WORKER)],
+            self._command(),
             stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
             stderr=subprocess.DEVNULL,
@@ -56,16 +57,8 @@ class RewardSandbox:
             env=env,
             close_fds=True,
         )
-        init = {
-            "code": source,
-            "fields": [[name, list(shape)] for name, shape in self.fields.items()],
-            "numpy": sorted(NUMPY_FUNCTIONS),
-            "linalg": sorted(LINALG_FUNCTIONS),
-            "memory_mb": int(memory_mb),
-            "cpu_s": 86400,
-        }
         try:
-            self._send(json.dumps(init).encode(), startup_timeout_s)
+            self._send(json.dumps(self._init_message(source, memory_mb)).encode(), startup_timeout_s)
             reply = json.loads(self._receive(startup_timeout_s, limit=1 << 16))
         except RewardCodeError:
             self.close()
@@ -74,6 +67,23 @@ class RewardSandbox:
             self.close()
             raise RewardCodeError(f"the code failed to load: {str(reply.get('error', reply))[:1000]}")
         self.limits = list(reply.get("limits", []))
+
+    # --- the worker (tests override these to simulate an allow-list bypass) -------------------------------
+    def _validate(self, source: str, fields: dict[str, tuple[int, ...]]) -> None:
+        validate(source, fields)
+
+    def _command(self) -> list[str]:
+        return [sys.executable, "-I", str(WORKER)]
+
+    def _init_message(self, source: str, memory_mb: int) -> dict:
+        return {
+            "code": source,
+            "fields": [[name, list(shape)] for name, shape in self.fields.items()],
+            "numpy": sorted(NUMPY_FUNCTIONS),
+            "linalg": sorted(LINALG_FUNCTIONS),
+            "memory_mb": int(memory_mb),
+            "cpu_s": 86400,
+        }
 
     # --- framing -----------------------------------------------------------------------------------------
     def _send(self, payload: bytes, timeout: float) -> None:
