@@ -25,7 +25,8 @@ def main() -> int:
     from tests import test_fuzz_untrusted as fuzz
 
     failures = 0
-    for name in sorted(n for n in dir(fuzz) if n.startswith("test_")):
+    properties = sorted(n for n in dir(fuzz) if n.startswith("test_") and hasattr(getattr(fuzz, n), "hypothesis"))
+    for name in properties:
         started = time.perf_counter()
         try:
             getattr(fuzz, name)()

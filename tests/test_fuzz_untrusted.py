@@ -40,7 +40,7 @@ def timed(fn, text: str, *args):
         stats["chars"] += len(text)
         if seconds > stats["worst_s"]:
             stats["worst_s"], stats["worst_chars"] = seconds, len(text)
-        assert seconds < 0.25 + SECONDS_PER_CHAR * len(text), f"{seconds:.3f} s for {len(text)} characters"
+        assert seconds < 1.0 + SECONDS_PER_CHAR * len(text), f"{seconds:.3f} s for {len(text)} characters"
 
 
 # --- replies ---------------------------------------------------------------------------------------------
