@@ -98,7 +98,7 @@ def test_foreign_checkpoint_is_rejected(tmp_path, capsys):
     main(["train", "--iterations", "1", "--out", str(run), *SMALL])
     (run / "checkpoints" / "latest.pt").write_bytes(b"not a checkpoint")
     assert main(["eval", str(run), "--num-envs", "2", "--steps", "20"]) == 2
-    assert "not a loadable" in capsys.readouterr().err
+    assert "is not a mapl checkpoint" in capsys.readouterr().err
 
 
 class _nullcontext:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 from mapl.errors import MaplError
@@ -19,6 +20,26 @@ SUBCOMMAND_MODULES = (
     "mapl.video.cli",
     "mapl.export.cli",
 )
+
+
+def positive_int(text: str) -> int:
+    """argparse ``type=`` for counts: 0 and negatives are refused with argparse's one-line message."""
+    return _int_at_least(text, 1)
+
+
+def non_negative_int(text: str) -> int:
+    """argparse ``type=`` for counts where 0 means none."""
+    return _int_at_least(text, 0)
+
+
+def _int_at_least(text: str, low: int) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if value < low:
+        raise argparse.ArgumentTypeError(f"must be >= {low}, got {value}")
+    return value
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -59,6 +80,13 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("mapl: interrupted", file=sys.stderr)
         return 130
+    except Exception as exc:  # a bug or an input nobody checked: still one line, the traceback on request
+        if os.environ.get("MAPL_DEBUG"):
+            raise
+        reason = " ".join(str(exc).split())[:300]
+        print(f"mapl: error: unexpected {type(exc).__name__}: {reason} (set MAPL_DEBUG=1 for the traceback)",
+              file=sys.stderr)  # fmt: skip
+        return 1
 
 
 if __name__ == "__main__":

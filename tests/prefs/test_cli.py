@@ -68,6 +68,7 @@ def test_collect_with_a_policy_checkpoint(tmp_path, monkeypatch):
     import mapl.training.checkpoints as ckpt
 
     monkeypatch.setattr(mapl, "make_vec_env", lambda terrain, n, seed=0: FakeEnv(n))
+    monkeypatch.setattr(ckpt, "check_checkpoint", lambda path: path)
     seen = []
     monkeypatch.setattr(ckpt, "load_inference_policy", lambda path, env: seen.append(path) or (
         lambda obs: torch.full((env.num_envs, 12), 0.5)))  # fmt: skip

@@ -81,7 +81,7 @@ def test_unreadable_files(tmp_path):
     with pytest.raises(ConfigError, match="does not exist"):
         load_objective_file(tmp_path / "none.yaml")
     (tmp_path / "bad.yaml").write_text("name: [unclosed")
-    with pytest.raises(ConfigError, match="not readable YAML"):
+    with pytest.raises(ConfigError, match="not valid YAML"):
         load_objective_file(tmp_path / "bad.yaml")
     (tmp_path / "list.yaml").write_text("- 1\n- 2\n")
     with pytest.raises(ConfigError, match="mapping"):

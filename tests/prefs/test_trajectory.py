@@ -136,6 +136,15 @@ def test_load_rejects_other_files(tmp_path):
         TrajectoryBuffer.load(tmp_path / "other.npz")
 
 
+def test_a_failed_save_names_the_file_and_leaves_no_temporary_file(tmp_path):
+    buf = TrajectoryBuffer(20)
+    run(TrajectoryRecorder(3, buf, horizon=12), 3, 40, {})
+    (tmp_path / "taken.npz").mkdir()
+    with pytest.raises(ConfigError, match="cannot write trajectory file .*taken.npz"):
+        buf.save(tmp_path / "taken.npz")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["taken.npz"]
+
+
 def test_recording_is_vectorised_across_envs():
     import time
 

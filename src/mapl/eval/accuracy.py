@@ -12,13 +12,16 @@ import argparse
 import json
 import os
 import time
+import zipfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from mapl.cli import non_negative_int, positive_int
 from mapl.errors import ConfigError, MaplError
 from mapl.eval import ranking
+from mapl.files import check_output_folder
 from mapl.prefs.cli import add_teacher_arguments, make_teacher, teacher_settings
 from mapl.prefs.labeler import LabelSettings
 from mapl.prefs.store import LabelStore
@@ -45,13 +48,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         ),
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
-    p.add_argument("--pairs", type=int, default=100, help="trajectory pairs")
+    p.add_argument("--pairs", type=positive_int, default=100, help="trajectory pairs")
     p.add_argument("--seed", type=int, default=0, help="env, policy, noise and pairing seed")
-    p.add_argument("--votes", type=int, default=3, help="K samples per batch, majority vote")
+    p.add_argument("--votes", type=positive_int, default=3, help="K samples per batch, majority vote")
     p.add_argument(
         "--strategies", default=",".join(ranking.STRATEGIES), help="comma list of " + ", ".join(ranking.STRATEGIES)
     )
-    p.add_argument("--num-envs", type=int, default=None, help="envs to roll out; None: 2 x pairs")
+    p.add_argument("--num-envs", type=positive_int, default=None, help="envs to roll out; None: 2 x pairs")
     p.add_argument("--run", help="run folder or checkpoint whose policy rolls out; None: a fresh RSL-RL actor")
     p.add_argument(
         "--action-noise",
@@ -65,7 +68,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default="random",
         help="random disjoint pairs, or partners with similar commands (as the MAPL loop)",
     )
-    p.add_argument("--warmup", type=int, default=0, help="env steps rolled out before recording starts")
+    p.add_argument("--warmup", type=non_negative_int, default=0, help="env steps rolled out before recording starts")
     p.add_argument(
         "--tie-tolerance",
         type=float,
@@ -79,10 +82,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         metavar="TERM=OBJECTIVE",
         help="move an expert term to another objective, e.g. collision=stability (repeatable)",
     )
-    p.add_argument("--horizon", type=int, default=DEFAULT_HORIZON, help="steps per trajectory (H)")
-    p.add_argument("--states", type=int, default=DEFAULT_STATES, help="downsampled states (M)")
-    p.add_argument("--batch-size", type=int, default=20, help="pairs per request")
-    p.add_argument("--max-reasks", type=int, default=2, help="follow-ups after an unusable reply")
+    p.add_argument("--horizon", type=positive_int, default=DEFAULT_HORIZON, help="steps per trajectory (H)")
+    p.add_argument("--states", type=positive_int, default=DEFAULT_STATES, help="downsampled states (M)")
+    p.add_argument("--batch-size", type=positive_int, default=20, help="pairs per request")
+    p.add_argument("--max-reasks", type=non_negative_int, default=2, help="follow-ups after an unusable reply")
     p.add_argument("--out", type=Path, default=Path("runs/accuracy"), help="folder for labels, rollout and JSON")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     add_teacher_arguments(p)
@@ -215,7 +218,7 @@ def _load_rollout(path: Path, fingerprint: dict, store: LabelStore) -> dict[str,
         with np.load(path, allow_pickle=False) as f:
             data = {k: f[k] for k in ("pair_ids", "traj", "sums")}
             meta = json.loads(str(f["meta"]))
-    except (OSError, ValueError, KeyError):
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):  # damaged: rolled out again
         return None
     if meta.get("settings") != fingerprint:
         return None
@@ -227,10 +230,10 @@ def _load_rollout(path: Path, fingerprint: dict, store: LabelStore) -> dict[str,
 
 
 def run_accuracy(args: argparse.Namespace) -> int:
-    if args.pairs < 1 or args.votes < 1 or args.batch_size < 1 or args.max_reasks < 0:
-        raise ConfigError("--pairs, --votes and --batch-size must be >= 1, --max-reasks >= 0")
-    if (args.num_envs is not None and args.num_envs < 1) or args.action_noise < 0 or args.tie_tolerance < 0:
-        raise ConfigError("--num-envs must be >= 1, --action-noise and --tie-tolerance >= 0")
+    from mapl.training.checkpoints import check_checkpoint
+
+    if args.action_noise < 0 or args.tie_tolerance < 0:
+        raise ConfigError("--action-noise and --tie-tolerance must be >= 0")
     if args.horizon < args.states or args.horizon % args.states:
         raise ConfigError(f"--horizon ({args.horizon}) must be a multiple of --states ({args.states})")
     strategies = [ranking.STRATEGIES[s] for s in _strategies(args.strategies)]
@@ -238,7 +241,9 @@ def run_accuracy(args: argparse.Namespace) -> int:
     settings = teacher_settings(args)
     teacher = make_teacher(settings)
     described = _describe_teacher(teacher, settings)
-    args.out.mkdir(parents=True, exist_ok=True)
+    if args.run:
+        check_checkpoint(args.run)
+    check_output_folder(args.out, "--out").mkdir(parents=True, exist_ok=True)
     fingerprint = _fingerprint(args)
     label_settings = LabelSettings(
         votes=args.votes, batch_size=args.batch_size, max_reasks=args.max_reasks, progress=not args.no_progress

@@ -8,7 +8,9 @@ from pathlib import Path
 
 import numpy as np
 
+from mapl.cli import non_negative_int, positive_int
 from mapl.errors import ConfigError
+from mapl.files import check_output_file
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -24,11 +26,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("run_dir", type=Path, help="run folder (or a checkpoint file inside one)")
     p.add_argument("--checkpoint", type=Path, default=None, help="checkpoint file (default: the run's latest)")
-    p.add_argument("--num-envs", type=int, default=64)
-    p.add_argument("--steps", type=int, default=500, help="steps of the tracking rollout and of each sweep point")
+    p.add_argument("--num-envs", type=positive_int, default=64)
+    p.add_argument(
+        "--steps", type=positive_int, default=500, help="steps of the tracking rollout and of each sweep point"
+    )
     p.add_argument("--commands", default="0.4,0.5,0.6,0.7,0.8,0.9,1.0", help="forward commands (m/s), comma list")
-    p.add_argument("--posture-envs", type=int, default=16, help="envs of the posture sample (0: none)")
-    p.add_argument("--posture-samples", type=int, default=20, help="random steps sampled per posture env")
+    p.add_argument("--posture-envs", type=non_negative_int, default=16, help="envs of the posture sample (0: none)")
+    p.add_argument("--posture-samples", type=positive_int, default=20, help="random steps sampled per posture env")
     p.add_argument("--seed", type=int, default=1234)
     p.add_argument("--out", type=Path, default=None, help="JSON output (default: RUN_DIR/eval.json)")
     p.set_defaults(func=run_eval)
@@ -42,7 +46,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     q.add_argument("run_dirs", type=Path, nargs="+")
     q.add_argument("--metric", default="lin_vel_tracking")
     q.add_argument("--x", choices=("env_steps", "wall_time_s", "iteration"), default="env_steps")
-    q.add_argument("--smooth", type=int, default=5, help="moving-average window (iterations)")
+    q.add_argument("--smooth", type=positive_int, default=5, help="moving-average window (iterations)")
     q.add_argument("--out", type=Path, default=Path("learning_curve.png"))
     q.set_defaults(func=run_plot)
 
@@ -50,6 +54,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def run_plot(args: argparse.Namespace) -> int:
     from mapl.eval.plots import plot_learning_curves
 
+    check_output_file(args.out, "--out")
     for run in args.run_dirs:
         if not (run / "metrics.csv").is_file():
             raise ConfigError(f"{run} has no metrics.csv")
@@ -63,7 +68,7 @@ def run_eval(args: argparse.Namespace) -> int:
     from mapl.eval.metrics import posture_samples, tracking_rewards, velocity_error_sweep
     from mapl.sim.locomotion import LocomotionEnv
     from mapl.training import run_dir as rd
-    from mapl.training.checkpoints import load_inference_policy, resolve_checkpoint
+    from mapl.training.checkpoints import load_inference_policy, read_checkpoint, resolve_checkpoint
 
     ckpt, run = resolve_checkpoint(args.checkpoint or args.run_dir)
     run = run or (args.run_dir if args.run_dir.is_dir() else None)
@@ -73,9 +78,11 @@ def run_eval(args: argparse.Namespace) -> int:
         commands = [float(c) for c in args.commands.split(",") if c.strip()]
     except ValueError:
         raise ConfigError(f"--commands must be a comma-separated list of numbers, got {args.commands!r}") from None
-    if args.num_envs < 1 or args.steps < 20:
-        raise ConfigError("--num-envs must be >= 1 and --steps >= 20")
+    if args.steps < 20:
+        raise ConfigError("--steps must be >= 20")
+    out = check_output_file(args.out or run / "eval.json", "--out")
     config = rd.load_config(run)
+    read_checkpoint(ckpt)
     env_dict = dict(config["env"], num_envs=args.num_envs)
     env_dict["domain_rand"] = dict(env_dict.get("domain_rand", {}), push_robots=False)
     env = LocomotionEnv(rd.env_config_from_dict(env_dict), seed=args.seed, device=config.get("device", "cpu"))
@@ -97,7 +104,7 @@ def run_eval(args: argparse.Namespace) -> int:
         posture_policy = load_inference_policy(ckpt, posture_env)
         steps = max(args.steps // 2, args.posture_samples)
         result["posture"] = posture_samples(posture_env, posture_policy, args.posture_samples, steps, args.seed)
-    out = args.out or run / "eval.json"
+    out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=2))
     print(format_table(result))
     print(f"written to {out}")

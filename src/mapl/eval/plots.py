@@ -8,15 +8,20 @@ from pathlib import Path
 
 import numpy as np
 
+from mapl.errors import ConfigError
+from mapl.files import read_text
+
 
 def read_metrics(run_dir: Path) -> dict[str, np.ndarray]:
     """Columns of RUN/metrics.csv as float arrays."""
     path = Path(run_dir) / "metrics.csv"
-    with path.open() as fh:
-        rows = list(csv.DictReader(fh))
+    rows = list(csv.DictReader(read_text(path, "metrics file").splitlines()))
     if not rows:
         return {}
-    return {key: np.array([float(r[key]) for r in rows]) for key in rows[0]}
+    try:
+        return {key: np.array([float(r[key]) for r in rows]) for key in rows[0]}
+    except (TypeError, ValueError):  # a short row gives None, a damaged one text
+        raise ConfigError(f"metrics file {path} is damaged: not a number in every column of every row") from None
 
 
 def group_runs(run_dirs: list[Path]) -> dict[str, list[Path]]:
@@ -38,10 +43,11 @@ def plot_learning_curves(
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    groups = {label: _curves(runs, metric) for label, runs in sorted(group_runs(run_dirs).items())}
+    if not any(groups.values()):
+        raise ConfigError(f"nothing to plot: the metrics.csv of {', '.join(map(str, run_dirs))} hold no rows")
     fig, ax = plt.subplots(figsize=(7, 4.2))
-    for label, runs in sorted(group_runs(run_dirs).items()):
-        curves = [read_metrics(r) for r in runs]
-        curves = [c for c in curves if c]
+    for label, curves in groups.items():
         if not curves:
             continue
         n = min(len(c[metric]) for c in curves)
@@ -63,6 +69,15 @@ def plot_learning_curves(
     fig.savefig(out, dpi=120)
     plt.close(fig)
     return out
+
+
+def _curves(runs: list[Path], metric: str) -> list[dict[str, np.ndarray]]:
+    """The runs' metrics that have rows (a run just started has none yet)."""
+    curves = [(run, read_metrics(run)) for run in runs]
+    for run, c in curves:
+        if c and metric not in c:
+            raise ConfigError(f"{Path(run) / 'metrics.csv'} has no column {metric!r}; columns: {', '.join(c)}")
+    return [c for _, c in curves if c]
 
 
 def moving_average(values: np.ndarray, window: int) -> np.ndarray:

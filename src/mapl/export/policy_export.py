@@ -28,6 +28,7 @@ from tensordict import TensorDict
 
 import mapl
 from mapl.errors import ConfigError, MaplError
+from mapl.files import check_output_folder
 from mapl.sim.config import JOINT_NAMES
 from mapl.sim.locomotion import NUM_JOINTS, LocomotionEnv
 from mapl.training import run_dir as rd
@@ -403,9 +404,9 @@ def export_policy(
     if opset < DEFAULT_OPSET:
         raise ConfigError(f"--opset must be {DEFAULT_OPSET} or newer (the torch.export-based exporter), got {opset}")
     run, ckpt = resolve_run(run_dir, checkpoint)
+    out = check_output_folder(out if out is not None else run / EXPORT_DIR, "--out")
     config = rd.load_config(run)
     data = read_checkpoint(ckpt)
-    out = Path(out) if out is not None else run / EXPORT_DIR
     env = make_spec_env(config)
     try:
         actor, iteration = load_actor(config, ckpt, env)

@@ -23,6 +23,7 @@ import numpy as np
 import torch
 
 from mapl.errors import ConfigError, MaplError, config_from_dict
+from mapl.files import read_text
 from mapl.methods.reward_code import ENTRY_POINT, NUMPY_FUNCTIONS, RewardCodeError, extract_code
 from mapl.methods.sandbox import RewardSandbox
 from mapl.prefs.objectives import load_objectives
@@ -186,13 +187,11 @@ class LLMRewardMethod:
         trial = self._trial_records()
         if self.resume and saved.is_file():
             print(f"reusing the accepted reward function in {saved}")
-            sandbox = self._check_fixed(saved.read_text(), str(saved))
+            sandbox = self._check_fixed(read_text(saved, "reward code file"), str(saved))
         elif self.cfg.code_file:
-            path = Path(self.cfg.code_file)
-            if not path.is_file():
-                raise ConfigError(f"reward code file not found: {path}")
-            sandbox = self._check_fixed(path.read_text(), str(path), trial)
-            write_atomic(saved, path.read_text())
+            source = read_text(self.cfg.code_file, "reward code file")
+            sandbox = self._check_fixed(source, self.cfg.code_file, trial)
+            write_atomic(saved, source)
         else:
             sandbox = self._ask_llm(trial)
         self.reward = CodeReward(sandbox, self.env.num_envs, self.cfg.reward_mode, self.cfg.reward_scale)

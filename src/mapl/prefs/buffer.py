@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -118,9 +119,14 @@ class TrajectoryBuffer:
         arrays["info"] = np.array(json.dumps(info))
         path = Path(path)
         tmp = path.with_name(path.name + ".tmp")
-        with open(tmp, "wb") as fh:
-            np.savez(fh, **arrays)
-        os.replace(tmp, path)
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            with open(tmp, "wb") as fh:
+                np.savez(fh, **arrays)
+            os.replace(tmp, path)
+        except OSError as exc:
+            tmp.unlink(missing_ok=True)
+            raise ConfigError(f"cannot write trajectory file {path} ({exc.strerror or exc})") from None
 
     @classmethod
     def load(cls, path: str | os.PathLike, capacity: int | None = None) -> TrajectoryBuffer:
@@ -131,9 +137,11 @@ class TrajectoryBuffer:
                 arrays = {k: data[k] for k in data.files}
         except FileNotFoundError:
             raise ConfigError(f"trajectory file {path} does not exist") from None
-        except (OSError, ValueError, KeyError) as exc:
-            raise ConfigError(f"{path} is not a mapl trajectory file ({exc})") from None
-        if info.get("format") != FILE_FORMAT or info.get("version") != FILE_VERSION:
+        except IsADirectoryError:
+            raise ConfigError(f"trajectory file {path} is a folder, not a file") from None
+        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as exc:  # damaged or another format
+            raise ConfigError(f"{path} is not a mapl trajectory file ({_load_failure(exc)})") from None
+        if not isinstance(info, dict) or info.get("format") != FILE_FORMAT or info.get("version") != FILE_VERSION:
             raise ConfigError(f"{path} is not a mapl trajectory file of version {FILE_VERSION}")
 
         def group(prefix):
@@ -149,3 +157,11 @@ class TrajectoryBuffer:
         else:
             buf.next_id = int(info["next_id"])
         return buf
+
+
+def _load_failure(exc: Exception) -> str:
+    """np.load's reason in one line, without its advice to load pickled data: that runs code from the file."""
+    text = " ".join(str(exc).split())
+    if isinstance(exc, EOFError) or not text:
+        return "empty or truncated"
+    return "not an .npz archive" if "pickle" in text else text

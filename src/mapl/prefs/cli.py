@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import csv
 import json
 import logging
@@ -11,7 +12,9 @@ from pathlib import Path
 
 import numpy as np
 
+from mapl.cli import non_negative_int, positive_int
 from mapl.errors import ConfigError, MaplError
+from mapl.files import check_output_file, read_text
 from mapl.prefs.buffer import RUN_TRAJECTORY_FILE, TrajectoryBuffer, sample_pairs
 from mapl.prefs.llm import LLMConfig
 from mapl.prefs.objectives import DEFAULT_OBJECTIVES, builtin_names
@@ -51,7 +54,7 @@ def _register_loopback(subparsers) -> None:
             "with the contents of --code-reply. Point --llm-base-url at the printed URL. Stop with Ctrl-C."
         ),
     )
-    p.add_argument("--port", type=int, default=8765)
+    p.add_argument("--port", type=port_number, default=8765)
     p.add_argument("--code-reply", type=Path, help="file whose text answers requests for reward code")
     p.add_argument("--delay", type=float, default=0.0, help="seconds before every answer (model latency)")
     p.set_defaults(func=_loopback)
@@ -64,9 +67,9 @@ def _loopback(args) -> int:
 
     code = None
     if args.code_reply is not None:
-        if not args.code_reply.is_file():
-            raise ConfigError(f"--code-reply file not found: {args.code_reply}")
-        code = args.code_reply.read_text()
+        code = read_text(args.code_reply, "--code-reply file")
+        if not code.strip():
+            raise ConfigError(f"--code-reply file {args.code_reply} is empty")
     with LoopbackLLM(delay=args.delay, code_reply=code, port=args.port) as server:
         print(f"loopback OpenAI-compatible server at {server.base_url} (Ctrl-C stops it)", flush=True)
         while True:
@@ -84,8 +87,8 @@ def _register_collect(subparsers) -> None:
         "env's state records (H steps, downsampled to M states) to an .npz trajectory file.",
     )
     p.add_argument("--terrain", default="plane", help="terrain name (default: plane)")
-    p.add_argument("--num-envs", type=int, default=64)
-    p.add_argument("--steps", type=int, default=1000, help="env steps to roll out (default: 1000 = 20 s)")
+    p.add_argument("--num-envs", type=positive_int, default=64)
+    p.add_argument("--steps", type=positive_int, default=1000, help="env steps to roll out (default: 1000 = 20 s)")
     p.add_argument("--checkpoint", help="policy checkpoint; without it, random actions")
     p.add_argument(
         "--actions",
@@ -93,9 +96,9 @@ def _register_collect(subparsers) -> None:
         default="uniform",
         help="random actions: uniform in [-1, 1] or standard normal (the env scales and clips them)",
     )
-    p.add_argument("--horizon", type=int, default=DEFAULT_HORIZON, help="steps per trajectory (default: 60)")
-    p.add_argument("--states", type=int, default=DEFAULT_STATES, help="downsampled states (default: 6)")
-    p.add_argument("--capacity", type=int, default=1000, help="most recent trajectories kept (default: 1000)")
+    p.add_argument("--horizon", type=positive_int, default=DEFAULT_HORIZON, help="steps per trajectory (default: 60)")
+    p.add_argument("--states", type=positive_int, default=DEFAULT_STATES, help="downsampled states (default: 6)")
+    p.add_argument("--capacity", type=positive_int, default=1000, help="most recent trajectories kept (default: 1000)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", required=True, help="trajectory file to write (.npz)")
     p.set_defaults(func=_collect)
@@ -107,7 +110,13 @@ def _collect(args) -> int:
 
     import mapl
     from mapl.prefs.trajectory import TrajectoryRecorder
+    from mapl.training.checkpoints import check_checkpoint
 
+    if args.horizon < args.states:
+        raise ConfigError(f"--horizon ({args.horizon}) must be >= --states ({args.states})")
+    check_output_file(args.out, "--out")
+    if args.checkpoint:
+        check_checkpoint(args.checkpoint)
     try:
         env = mapl.make_vec_env(args.terrain, args.num_envs, seed=args.seed)
     except ModuleNotFoundError as exc:
@@ -157,7 +166,7 @@ def _register_label(subparsers) -> None:
     src.add_argument("--trajectories", help="trajectory file from 'mapl collect' (.npz)")
     src.add_argument("--run", help=f"run folder: reads {RUN_TRAJECTORY_FILE} if present, writes {RUN_STORE_FILE}")
     p.add_argument("--store", help=f"label store (default: {RUN_STORE_FILE} beside the trajectories)")
-    p.add_argument("--pairs", type=int, default=500, help="pairs to label (default: 500; stored pairs count)")
+    p.add_argument("--pairs", type=positive_int, default=500, help="pairs to label (default: 500; stored pairs count)")
     p.add_argument("--seed", type=int, default=0, help="pair sampling seed")
     p.add_argument(
         "--objectives",
@@ -167,9 +176,11 @@ def _register_label(subparsers) -> None:
     p.add_argument("--objective-file", action="append", default=[], help="objective YAML file (repeatable)")
     p.add_argument("--set", action="append", default=[], metavar="OBJ.PARAM=VALUE", help="override a parameter")
     p.add_argument("--query", choices=STRATEGIES, default="momq", help="momq (MAPL, default), mosq or sosq")
-    p.add_argument("--votes", type=int, default=3, help="K queries per batch, majority vote (default: 3)")
-    p.add_argument("--batch-size", type=int, default=20, help="pairs per request (default: 20)")
-    p.add_argument("--max-reasks", type=int, default=2, help="follow-ups after an unusable reply (default: 2)")
+    p.add_argument("--votes", type=positive_int, default=3, help="K queries per batch, majority vote (default: 3)")
+    p.add_argument("--batch-size", type=positive_int, default=20, help="pairs per request (default: 20)")
+    p.add_argument(
+        "--max-reasks", type=non_negative_int, default=2, help="follow-ups after an unusable reply (default: 2)"
+    )
     p.add_argument("--relabel", action="store_true", help="re-vote pairs already labeled (cached replies reused)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("-v", "--verbose", action="store_true", help="log every re-ask and failed request")
@@ -209,6 +220,14 @@ def add_teacher_arguments(p) -> None:
     r.add_argument("--rule-sample-flip-rate", type=float, default=DEFAULT_SAMPLE_FLIP_RATE,
                    help="independent per-sample mistakes (default: %(default)s)")  # fmt: skip
     r.add_argument("--rule-seed", type=int, default=0)
+
+
+def port_number(text: str) -> int:
+    """argparse ``type=`` for a TCP port (0: any free one)."""
+    port = non_negative_int(text)
+    if port > 65535:
+        raise argparse.ArgumentTypeError(f"must be <= 65535, got {port}")
+    return port
 
 
 def _key_values(items: list[str], what: str) -> dict[str, float]:
@@ -292,10 +311,10 @@ def _open_sources(args) -> tuple[LabelStore, np.ndarray | None]:
     else:
         traj_file = Path(args.trajectories)
         store_path = Path(args.store) if args.store else traj_file.with_name(RUN_STORE_FILE)
+    batch = None if traj_file is None else TrajectoryBuffer.load(traj_file).all()  # before the store is created
     store = LabelStore.open(store_path)
-    if traj_file is None:
+    if batch is None:
         return store, None
-    batch = TrajectoryBuffer.load(traj_file).all()
     store.add_trajectories(batch, source=str(traj_file))
     return store, batch.ids
 
@@ -330,8 +349,6 @@ def _label(args) -> int:
         overwrite=args.relabel,
         progress=not args.no_progress,
     )
-    if args.votes < 1 or args.batch_size < 1 or args.max_reasks < 0 or args.pairs < 1:
-        raise ConfigError("--votes, --batch-size and --pairs must be >= 1, --max-reasks >= 0")
     store, ids = _open_sources(args)
     with store:
         pair_ids = _pairs(store, ids, args.pairs, args.seed)
@@ -352,6 +369,10 @@ def _export(args) -> int:
     path = Path(args.store)
     if not path.exists():
         raise ConfigError(f"label store {path} does not exist")
+    if path.is_file() and path.stat().st_size == 0:
+        raise ConfigError(f"label store {path} is empty")
+    if args.out != "-":
+        check_output_file(args.out, "--out")
     with LabelStore.open(path) as store:
         rows = store.labels(args.objective)
     out = sys.stdout if args.out == "-" else open(args.out, "w", newline="")

@@ -16,9 +16,9 @@ from importlib import resources
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 from mapl.errors import ConfigError
+from mapl.files import read_yaml
 from mapl.prefs.expressions import Expression
 from mapl.prefs.features import FEATURES
 
@@ -150,22 +150,16 @@ def load_objectives(
 
 def _peek_name(path: str | Path) -> str:
     try:
-        data = yaml.safe_load(Path(path).read_text())
-        return str(data.get("name", "")) if isinstance(data, dict) else ""
-    except (OSError, yaml.YAMLError):
+        data = read_yaml(path, "objective file")
+    except ConfigError:
         return ""  # load_objective_file reports the problem
+    return str(data.get("name", "")) if isinstance(data, dict) else ""
 
 
 def load_objective_file(path: str | Path, params: Mapping[str, float] | None = None) -> Objective:
     """Read and validate one objective YAML file."""
     path = Path(path)
-    try:
-        data = yaml.safe_load(path.read_text())
-    except FileNotFoundError:
-        raise ConfigError(f"objective file {path} does not exist") from None
-    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
-        raise ConfigError(f"objective file {path} is not readable YAML: {exc}") from None
-    return parse_objective(data, str(path), params or {})
+    return parse_objective(read_yaml(path, "objective file"), str(path), params or {})
 
 
 def parse_objective(data: object, where: str, params: Mapping[str, float] | None = None) -> Objective:

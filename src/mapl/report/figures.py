@@ -6,7 +6,6 @@ empty list when the sweep has no runs for that figure, in which case no file is 
 
 from __future__ import annotations
 
-import json
 from collections import defaultdict
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -16,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from mapl.eval.plots import moving_average, read_metrics
+from mapl.files import read_json
 
 TERRAIN_ORDER = ("plane", "waves", "stairs", "obstacles")
 METHOD_ORDER = ("mapl", "expert", "llm-reward", "lapp")
@@ -73,7 +73,7 @@ class SweepRuns:
 
     def evaluation(self, run: Run) -> dict[str, Any] | None:
         path = run.path / "eval.json"
-        return json.loads(path.read_text()) if path.is_file() else None
+        return read_json(path, "evaluation") if path.is_file() else None
 
     def terrains(self) -> list[str]:
         present = {r.terrain for r in self.runs}

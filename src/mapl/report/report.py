@@ -7,7 +7,6 @@ runs is stated at the top: numbers from the offline rule teacher are a pipeline 
 
 from __future__ import annotations
 
-import json
 import os
 import platform
 import time
@@ -16,13 +15,14 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
 from mapl.errors import ConfigError
+from mapl.files import check_output_folder, read_json, read_yaml
 from mapl.report import figures as F
 from mapl.sweep.runner import SWEEP_FILE
 
 REPORT_FILE = "report.md"
+RUN_KEYS = frozenset({"run_id", "method", "terrain", "seed"})  # what the figures read of each manifest entry
 
 #: What the paper reports for each figure (it gives curves, not numbers, except Table II).
 PAPER_CLAIMS = {
@@ -52,19 +52,28 @@ FIGURES: tuple[tuple[str, str, str, Callable], ...] = (
 
 def load_manifest(runs_dir: Path) -> dict[str, Any]:
     path = Path(runs_dir) / SWEEP_FILE
-    if not path.is_file():
+    if not path.exists():
         raise ConfigError(f"{runs_dir} has no {SWEEP_FILE}: run `mapl sweep GRID --runs-dir {runs_dir}` first")
-    try:
-        return json.loads(path.read_text())
-    except ValueError as exc:
-        raise ConfigError(f"{path} is not valid JSON: {exc}") from None
+    manifest = read_json(path, "sweep manifest")
+    runs = manifest.get("runs") if isinstance(manifest, dict) else None
+    if not isinstance(runs, list) or not all(_manifest_entry(r) for r in runs):
+        raise ConfigError(f"sweep manifest {path} lacks a 'runs' list with {', '.join(sorted(RUN_KEYS))} of each run")
+    return manifest
+
+
+def _manifest_entry(entry: Any) -> bool:
+    if not isinstance(entry, dict) or not isinstance(entry.get("run_id"), str):
+        return False
+    return entry["run_id"].startswith("job:") or RUN_KEYS <= set(entry)
 
 
 def teachers(sweep: F.SweepRuns) -> dict[str, int]:
     """Teacher kinds behind the preference and code runs (from each run's config.yaml)."""
     kinds: dict[str, int] = {}
     for run in sweep.runs:
-        cfg = yaml.safe_load((run.path / "config.yaml").read_text())
+        cfg = read_yaml(run.path / "config.yaml", "run config")
+        if not isinstance(cfg, dict):
+            raise ConfigError(f"run config {run.path / 'config.yaml'} is not a mapping")
         section = cfg.get("mapl") or cfg.get("llm_reward")
         if section is None:
             continue
@@ -112,7 +121,7 @@ def accuracy_table(runs_dir: Path) -> tuple[list[str], dict[str, Any] | None]:
     path = Path(runs_dir) / "accuracy" / "accuracy.json"
     if not path.is_file():
         return [], None
-    data = json.loads(path.read_text())
+    data = read_json(path, "accuracy result")
     columns = ("overall", "velocity", "stability", "smoothness")
     lines = ["| strategy | " + " | ".join(columns) + " |", "|---|" + "---|" * len(columns)]
     for strategy, cells in data["results"].items():
@@ -131,15 +140,15 @@ def accuracy_table(runs_dir: Path) -> tuple[list[str], dict[str, Any] | None]:
 def write_report(runs_dir: Path, out_dir: Path | None = None) -> Path:
     """Build every figure and table of the sweep in ``runs_dir``; returns the report's path."""
     runs_dir = Path(runs_dir)
+    out_dir = check_output_folder(out_dir or runs_dir / "report", "--out")
     manifest = load_manifest(runs_dir)
     sweep = F.SweepRuns(runs_dir, manifest)
     if not sweep.runs:
         raise ConfigError(f"{runs_dir} holds no finished runs yet")
-    out_dir = Path(out_dir or runs_dir / "report")
+    kinds = teachers(sweep)  # reads every run's config.yaml: a damaged one is refused before writing
     out_dir.mkdir(parents=True, exist_ok=True)
     sweep_cmd = manifest.get("command") or f"mapl sweep {manifest.get('grid_file', 'GRID')}"
     report_cmd = f"mapl report {runs_dir}" + (f" --out {out_dir}" if out_dir != runs_dir / "report" else "")
-    kinds = teachers(sweep)
     lines = [
         f"# Reproduction report: grid `{manifest.get('grid')}`",
         "",

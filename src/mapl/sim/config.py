@@ -7,7 +7,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
-from mapl.errors import ConfigError
+from mapl.errors import ConfigError, typed_value
 from mapl.sim.terrain import TerrainConfig
 
 TERRAINS = ("plane", "waves", "stairs", "obstacles")
@@ -140,7 +140,7 @@ class EnvConfig:
 def apply_overrides(cfg: Any, overrides: dict[str, Any], prefix: str = "") -> Any:
     """Set fields of a (nested) dataclass from a dict; nested keys as dicts or ``a.b`` paths.
 
-    Unknown keys raise ``ConfigError`` naming the key, so typos never pass silently.
+    Unknown keys and values of the wrong type raise ``ConfigError`` naming the key, so typos never pass silently.
     """
     for key, value in overrides.items():
         head, _, rest = key.partition(".")
@@ -153,15 +153,13 @@ def apply_overrides(cfg: Any, overrides: dict[str, Any], prefix: str = "") -> An
         elif dataclasses.is_dataclass(current) and isinstance(value, dict):
             apply_overrides(current, value, prefix + head + ".")
         else:
-            if isinstance(current, tuple) and isinstance(value, list):
-                value = tuple(value)
-            setattr(cfg, head, value)
+            setattr(cfg, head, typed_value(prefix + head, current, value))
     return cfg
 
 
 def make_env_config(terrain: str, num_envs: int, **overrides: Any) -> EnvConfig:
     """An ``EnvConfig`` for ``terrain`` with overrides applied (validated)."""
     cfg = EnvConfig(terrain=terrain, num_envs=num_envs)
-    apply_overrides(cfg, overrides)
+    apply_overrides(cfg, overrides, "env.")
     cfg.__post_init__()
     return cfg

@@ -7,6 +7,8 @@ import os
 import shlex
 from pathlib import Path
 
+from mapl.cli import positive_int
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
@@ -22,8 +24,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("grid", help="grid YAML file, or the name of a shipped grid (smoke, paper)")
     p.add_argument("--runs-dir", type=Path, default=None, help="output folder (default: the grid's runs_dir)")
-    p.add_argument("--threads", type=int, default=1, help="CPU threads per run")
-    p.add_argument("--jobs", type=int, default=None, help="runs at a time locally (default: cores / threads)")
+    p.add_argument("--threads", type=positive_int, default=1, help="CPU threads per run")
+    p.add_argument("--jobs", type=positive_int, default=None, help="runs at a time locally (default: cores / threads)")
     p.add_argument(
         "--ray-address",
         default=None,
@@ -37,13 +39,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run_sweep(args: argparse.Namespace) -> int:
-    from mapl.errors import ConfigError
+    from mapl.files import check_output_folder
     from mapl.sweep.grid import load_grid
     from mapl.sweep.runner import check_failures, run_grid, run_status
 
-    if args.threads < 1 or (args.jobs is not None and args.jobs < 1):
-        raise ConfigError("--threads and --jobs must be >= 1")
     grid = load_grid(args.grid, args.runs_dir)
+    check_output_folder(grid.runs_dir, "--runs-dir")
     jobs = args.jobs or max(1, (os.cpu_count() or 1) // args.threads)
     runs = [r for r in grid.runs if args.only is None or args.only in r.run_id]
     states = [run_status(grid.runs_dir / r.run_id, grid.iterations, grid.eval is not None) for r in runs]

@@ -29,9 +29,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from mapl.errors import ConfigError
+from mapl.files import read_yaml
 from mapl.sim.config import TERRAINS
 
 METHODS = ("expert", "mapl", "lapp", "llm-reward")
@@ -94,11 +93,7 @@ def resolve_grid_path(name_or_path: str | Path) -> Path:
 def load_grid(name_or_path: str | Path, runs_dir: Path | None = None) -> Grid:
     """Read, validate and expand a grid file."""
     path = resolve_grid_path(name_or_path)
-    try:
-        data = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"{path} is not valid YAML: {exc}") from None
-    return parse_grid(data, str(path), runs_dir)
+    return parse_grid(read_yaml(path, "grid file"), str(path), runs_dir)
 
 
 def _strings(value: Any, where: str) -> tuple[str, ...]:

@@ -6,6 +6,7 @@ import contextlib
 import copy
 import os
 import pickle
+import re
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -35,11 +36,27 @@ def read_checkpoint(path: Path) -> dict[str, Any]:
         raise MaplError(f"checkpoint not found: {path}")
     try:
         data = torch.load(path, map_location="cpu", weights_only=True)
-    except (pickle.UnpicklingError, RuntimeError, EOFError, ValueError) as exc:
-        raise MaplError(f"{path} is not a loadable mapl/RSL-RL checkpoint ({type(exc).__name__}: {exc})") from None
+    except Exception as exc:  # whatever the bytes make torch raise, the answer is the same
+        raise MaplError(f"{path} is not a mapl checkpoint ({_load_failure(exc)})") from None
     if not isinstance(data, dict) or "actor_state_dict" not in data or "iter" not in data:
-        raise MaplError(f"{path} is not an RSL-RL checkpoint (no actor_state_dict / iter)")
+        raise MaplError(f"{path} is not a mapl checkpoint (no actor_state_dict / iter)")
     return data
+
+
+def _load_failure(exc: Exception) -> str:
+    """torch.load's reason in one line, without its advice to retry with ``weights_only=False``: that runs any
+    code in the file, and a checkpoint may come from anywhere."""
+    if isinstance(exc, EOFError):
+        return "empty or truncated"
+    text = str(exc)
+    if isinstance(exc, pickle.UnpicklingError):
+        _, _, text = text.partition("WeightsUnpickler error:")
+        prefix = "not tensors and plain containers, or damaged"
+    else:
+        prefix = "damaged or not a torch file"
+    first = next((line.strip() for line in text.splitlines() if line.strip()), "")
+    detail = re.sub(r"^\[enforce fail at [^]]*\]", "", first).split(". ")[0].strip().rstrip(".")
+    return f"{prefix}: {detail}" if detail and "weights_only" not in detail else prefix
 
 
 def load_into_runner(runner: Any, path: Path) -> int:
@@ -65,6 +82,13 @@ def resolve_checkpoint(path: str | Path) -> tuple[Path, Path | None]:
         parent = path.parent.parent if path.parent.name == rd.CHECKPOINT_DIR else None
         return path, parent if parent is not None and (parent / rd.CONFIG_FILE).is_file() else None
     raise MaplError(f"checkpoint or run folder not found: {path}")
+
+
+def check_checkpoint(path: str | Path) -> Path:
+    """The checkpoint of a run folder or checkpoint file, read once so a bad file is refused before any work."""
+    ckpt, _ = resolve_checkpoint(path)
+    read_checkpoint(ckpt)
+    return ckpt
 
 
 def load_inference_policy(path: str | Path, env: Any) -> Callable[[TensorDict], torch.Tensor]:

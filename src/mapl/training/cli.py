@@ -10,7 +10,9 @@ from typing import Any
 
 import yaml
 
-from mapl.errors import ConfigError, MaplError
+from mapl.cli import non_negative_int, positive_int
+from mapl.errors import ConfigError, MaplError, typed_value
+from mapl.files import check_output_folder, read_text, read_yaml
 from mapl.sim.config import TERRAINS
 from mapl.training.ppo_config import deep_merge
 
@@ -36,8 +38,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "preference, a single-head reward model), llm-reward (a reward function written by the LLM)",
     )
     p.add_argument("--terrain", choices=TERRAINS, default="plane")
-    p.add_argument("--num-envs", type=int, default=None, help="parallel robots (default: the preset's)")
-    p.add_argument("--iterations", type=int, default=300, help="PPO iterations to run (more, with --resume)")
+    p.add_argument("--num-envs", type=positive_int, default=None, help="parallel robots (default: the preset's)")
+    p.add_argument(
+        "--iterations", type=non_negative_int, default=300, help="PPO iterations to run (more, with --resume)"
+    )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", type=Path, default=None, help="run folder (default: runs/METHOD-TERRAIN-sSEED)")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its latest checkpoint")
@@ -45,7 +49,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--device", default="cpu", help="torch device for the policy and tensors")
     p.add_argument(
         "--threads",
-        type=int,
+        type=positive_int,
         default=None,
         help="CPU threads for torch and for MuJoCo's rollout pool (default: torch's choice, 2 for MuJoCo); "
         "give each of several concurrent runs its share of the cores, or they slow each other down",
@@ -71,11 +75,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     m.add_argument("--objective-file", action="append", default=[], help="objective YAML file (repeatable)")
     m.add_argument("--query", choices=("momq", "mosq", "sosq"), default=None, help="prompting strategy (default momq)")
     m.add_argument("--lambdas", default=None, help="aggregation weights, e.g. velocity=1.5,stability=1,smoothness=0.1")
-    m.add_argument("--votes", type=int, default=None, help="K queries per batch, majority vote (default 3)")
-    m.add_argument("--update-every", type=int, default=None, help="T_P: PPO iterations between scorer updates")
-    m.add_argument("--initial-pairs", type=int, default=None, help="pairs labelled before PPO starts (default 500)")
-    m.add_argument("--pairs-per-update", type=int, default=None, help="pairs labelled per scorer update (default 500)")
-    m.add_argument("--buffer-size", type=int, default=None, help="B: trajectories kept")
+    for flag, text in (
+        ("--votes", "K queries per batch, majority vote (default 3)"),
+        ("--update-every", "T_P: PPO iterations between scorer updates"),
+        ("--initial-pairs", "pairs labelled before PPO starts (default 500)"),
+        ("--pairs-per-update", "pairs labelled per scorer update (default 500)"),
+        ("--buffer-size", "B: trajectories kept"),
+    ):
+        m.add_argument(flag, type=positive_int, default=None, help=text)
     m.add_argument(
         "--reward-mode",
         choices=("potential", "score"),
@@ -120,12 +127,7 @@ def parse_overrides(items: list[str]) -> dict[str, dict[str, Any]]:
 def load_config_file(path: Path | None) -> dict[str, dict[str, Any]]:
     if path is None:
         return {name: {} for name in SECTIONS}
-    if not path.is_file():
-        raise ConfigError(f"config file not found: {path}")
-    try:
-        data = yaml.safe_load(path.read_text()) or {}
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"{path} is not valid YAML: {exc}") from None
+    data = read_yaml(path, "config file") or {}
     if not isinstance(data, dict) or set(data) - set(SECTIONS):
         raise ConfigError(f"{path}: expected only the top-level sections {', '.join(SECTIONS)}")
     for name in SECTIONS:
@@ -144,9 +146,13 @@ def build_run_config(args: argparse.Namespace) -> dict[str, Any]:
     cli_cfg = parse_overrides(args.overrides)
     env_over = deep_merge(file_cfg["env"], cli_cfg["env"])
     train_over = deep_merge(file_cfg["train"], cli_cfg["train"])
-    num_envs = args.num_envs or env_over.pop("num_envs", None) or preset_num_envs(args.preset)
+    num_envs = env_over.pop("num_envs", None)  # a 0 from --config or --set is refused, not read as unset
+    if args.num_envs is not None:
+        num_envs = args.num_envs
+    if num_envs is None:
+        num_envs = preset_num_envs(args.preset)
     env_over.pop("terrain", None)
-    env_cfg = make_env_config(args.terrain, int(num_envs), **env_over)
+    env_cfg = make_env_config(args.terrain, typed_value("env.num_envs", 0, num_envs), **env_over)
     train_cfg = make_train_config(args.preset, **train_over)
     config = {
         "method": args.method,
@@ -188,7 +194,9 @@ def build_mapl_config(args: argparse.Namespace, overrides: dict[str, Any]) -> di
     _objective_and_teacher_flags(args, data)
     if args.lambdas:
         data["lambdas"] = _key_values(args.lambdas.split(","), "--lambdas")
-    return asdict(mapl_config_from_dict(data))
+    cfg = mapl_config_from_dict(data)
+    _check_objectives(cfg)
+    return asdict(cfg)
 
 
 def _objective_and_teacher_flags(args: argparse.Namespace, data: dict[str, Any]) -> None:
@@ -214,7 +222,29 @@ def build_llm_reward_config(args: argparse.Namespace, overrides: dict[str, Any])
     if args.reward_code:
         data["code_file"] = str(args.reward_code.resolve())
     _objective_and_teacher_flags(args, data)
-    return asdict(llm_reward_config_from_dict(data))
+    cfg = llm_reward_config_from_dict(data)
+    _check_objectives(cfg)
+    if cfg.code_file:
+        _check_reward_code(cfg.code_file)
+    return asdict(cfg)
+
+
+def _check_objectives(cfg: Any) -> None:
+    """Read the objectives now, so a bad objective file is refused before the run folder is written."""
+    from mapl.prefs.objectives import load_objectives
+
+    load_objectives(cfg.objectives, cfg.objective_files, cfg.objective_params)
+
+
+def _check_reward_code(path: str) -> None:
+    """The static checks of a hand-written reward function, before the run folder is written."""
+    from mapl.methods.llm_reward import FIELD_SHAPES
+    from mapl.methods.reward_code import RewardCodeError, validate
+
+    try:
+        validate(read_text(path, "reward code file"), FIELD_SHAPES)
+    except RewardCodeError as exc:
+        raise ConfigError(f"{path}: the reward function was refused: {exc}") from None
 
 
 def run_train(args: argparse.Namespace) -> int:
@@ -222,14 +252,13 @@ def run_train(args: argparse.Namespace) -> int:
     from mapl.training import run_dir as rd
     from mapl.training.trainer import Trainer, seed_everything
 
-    if args.iterations < 0:
-        raise ConfigError("--iterations must be >= 0")
     resolve_device(args.device)
     run_dir = args.out or Path("runs") / f"{args.method}-{args.terrain}-s{args.seed}"
     if args.resume:
         config = rd.load_config(run_dir)
+        _check_resumable(run_dir)
     else:
-        if rd.latest_checkpoint(run_dir) is not None:
+        if rd.latest_checkpoint(check_output_folder(run_dir, "--out")) is not None:
             raise MaplError(f"{run_dir} already holds a run: pass --resume to continue it, or choose another --out")
         config = build_run_config(args)
         run_dir.mkdir(parents=True, exist_ok=True)
@@ -270,6 +299,17 @@ def run_train(args: argparse.Namespace) -> int:
     rd.write_summary(run_dir, summary)
     print(format_summary(summary))
     return 0
+
+
+def _check_resumable(run_dir: Path) -> None:
+    """Refuse a missing or damaged checkpoint before the run folder is touched."""
+    from mapl.training import run_dir as rd
+    from mapl.training.checkpoints import read_checkpoint
+
+    ckpt = rd.latest_checkpoint(run_dir)
+    if ckpt is None:
+        raise MaplError(f"--resume: no checkpoint {run_dir / rd.CHECKPOINT_DIR / rd.LATEST}")
+    read_checkpoint(ckpt)
 
 
 def summarize(run_dir: Path, minutes: float, window: int = 10) -> dict[str, Any]:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import copy
 from typing import Any
 
-from mapl.errors import ConfigError
+from mapl.errors import ConfigError, typed_value
 
 _BASE: dict[str, Any] = {
     "num_steps_per_env": 24,
@@ -68,7 +68,18 @@ def make_train_config(preset: str = "cpu", **overrides: Any) -> dict[str, Any]:
         raise ConfigError(f"unknown PPO preset {preset!r}: choose one of {', '.join(PRESETS)}")
     cfg = copy.deepcopy(_BASE)
     deep_merge(cfg, copy.deepcopy(PRESETS[preset][1]))
-    return deep_merge(cfg, copy.deepcopy(overrides))
+    return deep_merge(cfg, _typed(cfg, copy.deepcopy(overrides), "train."))
+
+
+def _typed(base: dict, overrides: dict, prefix: str) -> dict:
+    """``overrides`` with each value in the type of the setting it replaces (new keys and nulls pass: RSL-RL's)."""
+    for key, value in overrides.items():
+        current = base.get(key)
+        if isinstance(current, dict) and isinstance(value, dict):
+            _typed(current, value, f"{prefix}{key}.")
+        elif value is not None:
+            overrides[key] = typed_value(prefix + key, current, value)
+    return overrides
 
 
 def preset_num_envs(preset: str) -> int:

@@ -22,6 +22,7 @@ from typing import Any
 import yaml
 
 from mapl.errors import ConfigError, MaplError
+from mapl.files import read_yaml
 from mapl.sim.config import EnvConfig, make_env_config
 
 CONFIG_FILE = "config.yaml"
@@ -58,12 +59,9 @@ def save_config(run_dir: Path, config: dict[str, Any]) -> None:
 def load_config(run_dir: Path) -> dict[str, Any]:
     """Read a run's config.yaml with a clear error when it is missing or malformed."""
     path = Path(run_dir) / CONFIG_FILE
-    if not path.is_file():
+    if not path.exists():
         raise MaplError(f"{run_dir} is not a mapl run folder (no {CONFIG_FILE})")
-    try:
-        data = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"{path} is not valid YAML: {exc}") from None
+    data = read_yaml(path, "run config")
     if not isinstance(data, dict) or "env" not in data or "train" not in data:
         raise ConfigError(f"{path} lacks the 'env' and 'train' sections of a mapl run config")
     return data

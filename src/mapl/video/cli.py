@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from mapl.cli import positive_int
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
@@ -22,7 +24,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--out", type=Path, default=None, help="MP4 output (default: RUN_DIR/walk.mp4)")
     p.add_argument("--checkpoint", type=Path, default=None, help="checkpoint file (default: the run's latest)")
     p.add_argument("--seconds", type=float, default=10.0, help="video length (simulated seconds)")
-    p.add_argument("--fps", type=int, default=50, help="frame rate: the policy rate (50 Hz) or a divisor of it")
+    p.add_argument("--fps", type=positive_int, default=50, help="frame rate: the policy rate (50 Hz) or its divisor")
     p.add_argument("--width", type=int, default=640, help="frame width in pixels (even)")
     p.add_argument("--height", type=int, default=480, help="frame height in pixels (even)")
     p.add_argument("--msaa", type=int, default=0, help="multisample anti-aliasing (4 is cheap on a GPU, slow on CPU)")

@@ -493,8 +493,9 @@ def render_run(
     seed: int = 0,
 ) -> RenderResult:
     """Render a run folder's latest (or a given) checkpoint; ``out`` defaults to ``RUN_DIR/walk.mp4``."""
+    from mapl.files import check_output_file
     from mapl.training import run_dir as rd
-    from mapl.training.checkpoints import load_inference_policy, resolve_checkpoint
+    from mapl.training.checkpoints import load_inference_policy, read_checkpoint, resolve_checkpoint
 
     settings.validate()
     gl_backend()  # refuse a windowing backend before any work
@@ -505,7 +506,9 @@ def render_run(
     out = Path(out) if out is not None else Path(run) / "walk.mp4"
     if out.suffix.lower() != ".mp4":
         raise ConfigError(f"--out must be an .mp4 file, got {out}")
+    check_output_file(out, "--out")
     config = rd.load_config(run)
+    read_checkpoint(ckpt)
     env = make_render_env(config, seed=seed, command=command, terrain_level=terrain_level)
     try:
         steps_per_frame(settings.fps, env.dt)  # before loading the networks
