@@ -2,6 +2,8 @@
 
     python benchmarks/bench_scorer_training.py               # paper-size scorer (256 / 512)
     python benchmarks/bench_scorer_training.py --cpu-preset  # the CPU preset's (128 / 256)
+    python benchmarks/bench_scorer_training.py --threads 2   # torch threads while training (default 1)
+    python benchmarks/bench_scorer_training.py --busy        # beside a CPU-bound process (a busy loop)
 
 Pairs are synthetic (random state features with a known preference rule); the cost does not depend on it.
 """
@@ -10,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing
 import time
 
 import numpy as np
@@ -25,7 +28,12 @@ def main() -> None:
     parser.add_argument("--pairs", type=int, default=500)
     parser.add_argument("--epochs", type=int, default=80)
     parser.add_argument("--cpu-preset", action="store_true")
+    parser.add_argument("--threads", type=int, default=ScorerTrainConfig.threads, help="0: torch's default")
+    parser.add_argument("--busy", action="store_true", help="run beside another CPU-bound process")
     args = parser.parse_args()
+    burner = multiprocessing.Process(target=_spin, daemon=True) if args.busy else None
+    if burner is not None:
+        burner.start()
     rng = np.random.default_rng(0)
     x = rng.normal(size=(args.pairs, 2, 6, STATE_DIM)).astype(np.float32)
     f = -np.abs(x[..., 0]).sum(-1)
@@ -33,8 +41,10 @@ def main() -> None:
     arch = {"embed_dim": 128, "ff_dim": 256} if args.cpu_preset else {}
     model = PreferenceScorer(ScorerConfig(input_dim=STATE_DIM, **arch))
     start = time.perf_counter()
-    result = train_scorer(model, PairData(x, y), ScorerTrainConfig(epochs=args.epochs))
+    result = train_scorer(model, PairData(x, y), ScorerTrainConfig(epochs=args.epochs, threads=args.threads))
     elapsed = time.perf_counter() - start
+    if burner is not None:
+        burner.terminate()
     print(
         json.dumps(
             {
@@ -42,11 +52,17 @@ def main() -> None:
                 "epochs": args.epochs,
                 "scorer": "cpu preset" if args.cpu_preset else "paper",
                 "seconds": round(elapsed, 1),
-                "torch_threads": torch.get_num_threads(),
+                "torch_threads": args.threads or torch.get_num_threads(),
+                "beside_a_busy_process": args.busy,
                 "held_out_accuracy": result["val_accuracy"],
             }
         )
     )
+
+
+def _spin() -> None:
+    while True:
+        pass
 
 
 if __name__ == "__main__":

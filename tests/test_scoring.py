@@ -43,6 +43,7 @@ def synthetic_pairs(n, rng, d=STATE_DIM, m=6):
 
 
 def test_scorer_learns_a_known_preference_function():
+    torch.manual_seed(0)  # the initial weights: independent of the tests that ran before
     rng = np.random.default_rng(0)
     train, test = synthetic_pairs(2000, rng), synthetic_pairs(300, rng)
     model = PreferenceScorer(ScorerConfig(objectives=["a", "b"], **SMALL))
@@ -61,15 +62,36 @@ def test_paper_schedule_and_defaults():
     assert (arch.embed_dim, arch.num_layers, arch.num_heads, arch.ff_dim, arch.dropout) == (256, 2, 4, 512, 0.1)
 
 
-def test_policy_time_path_matches_the_sequence_model():
+def encoder_scores(model: PreferenceScorer, seq: torch.Tensor) -> torch.Tensor:
+    """The scores as ``nn.TransformerEncoder`` computes them, each state attending only to itself."""
+    x = model.embed((seq - model.feature_mean) / model.feature_std)
+    alone = ~torch.eye(seq.shape[1], dtype=torch.bool)
+    h = model.final_norm(model.trunk(x, mask=alone))
+    return torch.cat([head(h) for head in model.heads.values()], dim=-1)
+
+
+def test_the_per_state_path_computes_what_the_transformer_encoder_computes():
     model = PreferenceScorer(ScorerConfig(**SMALL)).eval()
     seq = torch.randn(5, 6, STATE_DIM)
     per_state = model.score_states(seq.reshape(-1, STATE_DIM)).reshape(5, 6, -1)
-    assert torch.allclose(per_state, model(seq), atol=1e-5)
+    assert torch.allclose(per_state, encoder_scores(model, seq), atol=1e-5)
+    assert torch.allclose(model(seq), per_state, atol=1e-6)
     # "state" context: a state's score does not depend on its neighbours
     other = seq.clone()
     other[:, 1:] = torch.randn(5, 5, STATE_DIM)
     assert torch.allclose(model(other)[:, 0], model(seq)[:, 0], atol=1e-5)
+
+
+def test_training_dropout_has_the_transformer_encoders_distribution():
+    torch.manual_seed(0)
+    model = PreferenceScorer(ScorerConfig(**{**SMALL, "dropout": 0.3})).train()
+    one = torch.randn(1, 1, STATE_DIM).expand(20_000, 1, STATE_DIM)  # one state, many dropout draws
+    with torch.no_grad():
+        ours, theirs = model(one).squeeze(1), encoder_scores(model, one).squeeze(1)
+    spread = theirs.std(dim=0)
+    assert torch.all((ours.mean(0) - theirs.mean(0)).abs() < 4 * spread / 20_000**0.5 * 2**0.5)
+    assert torch.allclose(ours.std(0), spread, rtol=0.05)
+    assert not torch.allclose(ours[0], ours[1])  # the draws differ
 
 
 def test_head_normalisation_and_lambda_weighting():

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -79,22 +80,24 @@ class PreferenceScorer(nn.Module):
 
     def forward(self, states: torch.Tensor) -> torch.Tensor:
         """Raw per-state scores (B, T, K) for state sequences (B, T, D)."""
+        if self.position is None:  # each state attends only to itself: score the states one by one
+            b, t, d = states.shape
+            return self.score_states(states.reshape(b * t, d)).reshape(b, t, -1)
         x = self.embed((states - self.feature_mean) / self.feature_std)
-        t = states.shape[1]
-        if self.position is not None:
-            x = x + self.position(torch.arange(t, device=states.device))
-            mask = None
-        else:
-            mask = ~torch.eye(t, dtype=torch.bool, device=states.device)  # True = not allowed to attend
-        h = self.final_norm(self.trunk(x, mask=mask))
+        x = x + self.position(torch.arange(states.shape[1], device=states.device))
+        h = self.final_norm(self.trunk(x))
         return torch.cat([head(h) for head in self.heads.values()], dim=-1)
 
     def score_states(self, states: torch.Tensor) -> torch.Tensor:
-        """Raw per-state scores (N, K) of independent states (N, D): the policy-time path.
+        """Raw per-state scores (N, K) of independent states (N, D): one token per sequence.
 
-        For ``context="state"`` a lone token's attention is its value and output projections, so this runs
-        them directly instead of building a length-1 attention. Numerically the same as ``forward``.
+        A lone token's attention weight is 1, so attention reduces to the value and output projections; this
+        runs them directly instead of building length-1 attention (the same numbers as the encoder layer in
+        eval mode). In training, the attention dropout of that weight becomes dropping a head's value slice:
+        the same distribution as ``nn.TransformerEncoderLayer``, at a fraction of the cost.
         """
+        p = self.cfg.dropout if self.training else 0.0
+        masks = _Masks(p) if p > 0.0 else None
         x = self.embed((states - self.feature_mean) / self.feature_std)
         if self.position is not None:
             x = x + self.position.weight[0]
@@ -102,8 +105,12 @@ class PreferenceScorer(nn.Module):
             attn = layer.self_attn
             d = attn.embed_dim
             v = nn.functional.linear(layer.norm1(x), attn.in_proj_weight[2 * d :], attn.in_proj_bias[2 * d :])
-            x = x + layer.dropout1(attn.out_proj(v))
-            x = x + layer.dropout2(layer.linear2(layer.dropout(layer.activation(layer.linear1(layer.norm2(x))))))
+            if masks is not None:  # the lone attention weight, dropped per token and head
+                heads = v.reshape(-1, attn.num_heads, d // attn.num_heads)
+                v = (heads * masks.like(heads.shape[:2] + (1,))).reshape(v.shape)
+            x = x + _dropout(attn.out_proj(v), masks)
+            ff = _dropout(layer.activation(layer.linear1(layer.norm2(x))), masks)
+            x = x + _dropout(layer.linear2(ff), masks)
         h = self.final_norm(x)
         return torch.cat([head(h) for head in self.heads.values()], dim=-1)
 
@@ -120,3 +127,21 @@ class PreferenceScorer(nn.Module):
 
     def describe(self) -> dict:
         return asdict(self.cfg)
+
+
+class _Masks:
+    """Inverted-dropout masks from numpy's PCG64, seeded from torch's generator (so ``torch.manual_seed``
+    still fixes them): on the CPU, torch's Mersenne Twister made dropout half the cost of a training step."""
+
+    def __init__(self, p: float) -> None:
+        self.threshold = round(p * 65536)  # keep where a uniform 16-bit draw >= p (to within 1e-5)
+        self.scale = np.float32(1.0 / (1.0 - p))
+        self.rng = np.random.Generator(np.random.PCG64(int(torch.randint(0, 2**62, (1,)))))
+
+    def like(self, shape: tuple[int, ...]) -> torch.Tensor:
+        draws = np.frombuffer(self.rng.bytes(2 * int(np.prod(shape))), dtype=np.uint16).reshape(shape)
+        return torch.from_numpy((draws >= self.threshold).astype(np.float32) * self.scale)
+
+
+def _dropout(x: torch.Tensor, masks: _Masks | None) -> torch.Tensor:
+    return x if masks is None else x * masks.like(tuple(x.shape))

@@ -8,6 +8,8 @@ for a head (NaN) are masked out of that head's loss. All pairs of a batch and al
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -30,10 +32,15 @@ class ScorerTrainConfig:
     soft_labels: bool = False
     label_noise: float = 0.0  # LAPP's epsilon: P = (1 - e) sigmoid(R1 - R0) + e / 2
     seed: int = 0
+    # Intra-op threads while training (0: leave torch's setting). One is measured fastest for the CPU-preset
+    # scorer and keeps a round from collapsing when another process shares the cores (docs/benchmarks.md).
+    threads: int = 1
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.label_noise < 1.0:
             raise ConfigError(f"scorer_train.label_noise must be in [0, 1), got {self.label_noise}")
+        if int(self.threads) < 0:
+            raise ConfigError(f"scorer_train.threads must be >= 0, got {self.threads}")
 
     def lr_at(self, epoch: int) -> float:
         """Learning rate of ``epoch`` (0-based): the first schedule entry whose end epoch is beyond it."""
@@ -111,6 +118,42 @@ def split_pairs(data: PairData, fraction: float, seed: int) -> tuple[PairData, P
     return PairData(data.states[train], data.targets[train]), PairData(data.states[val], data.targets[val])
 
 
+@contextmanager
+def torch_threads(n: int) -> Iterator[None]:
+    """``torch.set_num_threads(n)`` while open (``n`` = 0: unchanged)."""
+    before = torch.get_num_threads()
+    if n:
+        torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
+@contextmanager
+def flat_parameters(model: nn.Module) -> Iterator[nn.Parameter]:
+    """While open, every parameter (and its gradient) is a view into one flat tensor, so that Adam updates a
+    single tensor in a few vectorised operations instead of looping over dozens of small ones (on the CPU
+    that loop was a fifth of a training step). On exit the parameters own their memory again."""
+    params = [p for p in model.parameters() if p.requires_grad]
+    flat = torch.cat([p.detach().reshape(-1) for p in params])
+    grad = torch.zeros_like(flat)
+    offset = 0
+    for p in params:
+        n = p.numel()
+        p.data = flat[offset : offset + n].view_as(p)
+        p.grad = grad[offset : offset + n].view_as(p)
+        offset += n
+    whole = nn.Parameter(flat)
+    whole.grad = grad
+    try:
+        yield whole
+    finally:
+        for p in params:
+            p.data = p.data.clone()
+            p.grad = None
+
+
 def train_scorer(
     model: PreferenceScorer, data: PairData, cfg: ScorerTrainConfig, progress: bool = False
 ) -> dict[str, object]:
@@ -119,7 +162,6 @@ def train_scorer(
     train, val = split_pairs(data, cfg.val_fraction, cfg.seed)
     flat = train.states.reshape(-1, train.states.shape[-1])
     model.set_feature_normalisation(torch.as_tensor(flat.mean(0)), torch.as_tensor(flat.std(0)))
-    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr_at(0), weight_decay=cfg.weight_decay)
     states = torch.as_tensor(train.states, dtype=torch.float32)
     targets = torch.as_tensor(train.targets, dtype=torch.float32)
     rng = np.random.default_rng(cfg.seed)
@@ -129,24 +171,26 @@ def train_scorer(
         from tqdm import tqdm
 
         epochs = tqdm(epochs, desc="scorer", unit="epoch", leave=False)
-    for epoch in epochs:
-        for group in opt.param_groups:
-            group["lr"] = cfg.lr_at(epoch)
-        model.train()
-        order = rng.permutation(len(train))
-        total, batches = 0.0, 0
-        for i in range(0, len(order), cfg.batch_size):
-            idx = torch.as_tensor(order[i : i + cfg.batch_size])
-            s = states[idx]
-            b, _, m, d = s.shape
-            scores = model(s.reshape(b * 2, m, d)).reshape(b, 2, m, -1)
-            loss = bradley_terry_loss(scores[:, 0], scores[:, 1], targets[idx], cfg.label_noise)
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
-            total += float(loss.detach())
-            batches += 1
-        losses.append(total / max(batches, 1))
+    with torch_threads(int(cfg.threads)), flat_parameters(model) as whole:
+        opt = torch.optim.Adam([whole], lr=cfg.lr_at(0), weight_decay=cfg.weight_decay, fused=True)
+        for epoch in epochs:
+            for group in opt.param_groups:
+                group["lr"] = cfg.lr_at(epoch)
+            model.train()
+            order = rng.permutation(len(train))
+            total, batches = 0.0, 0
+            for i in range(0, len(order), cfg.batch_size):
+                idx = torch.as_tensor(order[i : i + cfg.batch_size])
+                s = states[idx]
+                b, _, m, d = s.shape
+                scores = model(s.reshape(b * 2, m, d)).reshape(b, 2, m, -1)
+                loss = bradley_terry_loss(scores[:, 0], scores[:, 1], targets[idx], cfg.label_noise)
+                whole.grad.zero_()
+                loss.backward()
+                opt.step()
+                total += float(loss.detach())
+                batches += 1
+            losses.append(total / max(batches, 1))
     model.eval()
     return {
         "train_loss": losses,
