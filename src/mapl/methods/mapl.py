@@ -83,6 +83,14 @@ class MaplConfig:
             raise ConfigError(f"mapl.horizon ({self.horizon}) must be a multiple of mapl.states ({self.states})")
 
 
+def run_size_defaults(num_envs: int) -> dict[str, int]:
+    """The initial round's size for a run of ``num_envs`` robots: the paper's L = 1000 trajectories and 500
+    pairs from 250 envs up (so both presets keep them), fewer below, so that a small run collects its first
+    trajectories in at most four 60-step windows instead of 1000 / num_envs of them."""
+    trajectories = max(2, min(1000, 4 * int(num_envs)))
+    return {"initial_trajectories": trajectories, "initial_pairs": max(1, min(500, trajectories // 2))}
+
+
 #: CPU-sized scorer for ``--preset cpu``: the paper's depth and heads at half the width (docs/benchmarks.md).
 CPU_SCORER = {"embed_dim": 128, "ff_dim": 256}
 

@@ -163,21 +163,24 @@ def build_run_config(args: argparse.Namespace) -> dict[str, Any]:
         "train": train_cfg,
     }
     if args.method in ("mapl", "lapp"):
-        config["mapl"] = build_mapl_config(args, deep_merge(file_cfg["mapl"], cli_cfg["mapl"]))
+        config["mapl"] = build_mapl_config(args, deep_merge(file_cfg["mapl"], cli_cfg["mapl"]), env_cfg.num_envs)
     if args.method == "llm-reward":
         config["llm_reward"] = build_llm_reward_config(args, deep_merge(file_cfg["llm_reward"], cli_cfg["llm_reward"]))
     return config
 
 
-def build_mapl_config(args: argparse.Namespace, overrides: dict[str, Any]) -> dict[str, Any]:
-    """MAPL settings: defaults, the preset's scorer size, the file/--set overrides, then the named flags."""
+def build_mapl_config(args: argparse.Namespace, overrides: dict[str, Any], num_envs: int) -> dict[str, Any]:
+    """MAPL settings: defaults (the initial round sized to the run), the preset's scorer size, the file/--set
+    overrides, then the named flags."""
     from dataclasses import asdict
 
     from mapl.methods.lapp import LAPP_DEFAULTS
-    from mapl.methods.mapl import CPU_SCORER, mapl_config_from_dict
+    from mapl.methods.mapl import CPU_SCORER, mapl_config_from_dict, run_size_defaults
     from mapl.prefs.cli import _key_values
 
-    data: dict[str, Any] = {"scorer": dict(CPU_SCORER)} if args.preset == "cpu" else {}
+    data: dict[str, Any] = run_size_defaults(num_envs)
+    if args.preset == "cpu":
+        data["scorer"] = dict(CPU_SCORER)
     if args.method == "lapp":
         data = deep_merge(data, LAPP_DEFAULTS)
     data = deep_merge(data, overrides)
