@@ -17,11 +17,11 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
-# A short MAPL run on the plane with the offline rule teacher (no network): the whole loop in a few minutes.
+# A short MAPL run on the plane (offline rule teacher, no network): before/after numbers, a learning curve
+# and two clips. RESUME=1 continues an interrupted demo instead of starting over.
 demo: $(STAMP)
-	$(if $(RESUME),,rm -rf runs/demo-mapl-plane)
-	$(BIN)/mapl train --method mapl --terrain plane --teacher rules --iterations 30 --update-every 10 \
-		--seed 0 --out runs/demo-mapl-plane $(if $(RESUME),--resume,)
+	$(if $(RESUME),,rm -rf runs/demo)
+	$(BIN)/mapl demo --out runs/demo
 
 test: $(STAMP)
 	$(BIN)/python -m pytest

@@ -19,6 +19,7 @@ SUBCOMMAND_MODULES = (
     "mapl.report.cli",
     "mapl.video.cli",
     "mapl.export.cli",
+    "mapl.demo",
 )
 
 
