@@ -29,12 +29,13 @@ STATS: dict[str, dict] = {}  # per function: inputs, characters, worst time and 
 
 
 def timed(fn, text: str, *args):
-    """``fn(text, *args)``, its wall time checked against a linear bound and recorded."""
-    started = time.perf_counter()
+    """``fn(text, *args)``, its CPU time (this thread's, so other processes on the cores do not count) checked
+    against a linear bound and recorded."""
+    started = time.thread_time()
     try:
         return fn(text, *args)
     finally:
-        seconds = time.perf_counter() - started
+        seconds = time.thread_time() - started
         stats = STATS.setdefault(fn.__name__, {"inputs": 0, "chars": 0, "worst_s": 0.0, "worst_chars": 0})
         stats["inputs"] += 1
         stats["chars"] += len(text)
@@ -109,9 +110,9 @@ def test_an_array_of_another_length_is_never_an_answer(values, extra, data):
 @given(st.integers(MAX_REPLY_CHARS + 1, 4 * MAX_REPLY_CHARS), st.sampled_from(["[", "[0,1,2]", '"', "x"]))
 def test_a_reply_too_large_is_refused_before_it_is_read(size, unit):
     text = (unit * (size // len(unit) + 1))[:size]
-    started = time.perf_counter()
+    started = time.thread_time()
     result = parse_reply(text, 3)
-    assert time.perf_counter() - started < 0.05
+    assert time.thread_time() - started < 0.05
     assert result.issues == [TOO_LARGE] and (result.values == -1).all()
 
 
@@ -196,9 +197,9 @@ def test_the_validator_refuses_or_accepts_any_program_without_crashing(source):
 def fastest(fn, *args, repeats: int = 3) -> float:
     best = float("inf")
     for _ in range(repeats):
-        started = time.perf_counter()
+        started = time.thread_time()
         fn(*args)
-        best = min(best, time.perf_counter() - started)
+        best = min(best, time.thread_time() - started)
     return best
 
 
