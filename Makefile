@@ -20,8 +20,8 @@ install: $(STAMP)
 # A short MAPL run on the plane (offline rule teacher, no network): before/after numbers, a learning curve
 # and two clips. RESUME=1 continues an interrupted demo instead of starting over.
 demo: $(STAMP)
-	$(if $(RESUME),,rm -rf runs/demo)
-	$(BIN)/mapl demo --out runs/demo
+	$(if $(RESUME),,rm -rf runs/demo-mapl)
+	$(BIN)/mapl demo
 
 test: $(STAMP)
 	$(BIN)/python -m pytest

@@ -15,7 +15,7 @@ from pathlib import Path
 
 from mapl.errors import MaplError
 
-DEFAULT_OUT = "runs/demo"
+DEFAULT_OUT = "runs/demo-mapl"
 DEFAULT_ITERATIONS = 150
 LAST = 10  # iterations averaged for "after"
 SHOWN = (("lin_vel_tracking", "linear velocity tracking (0-1)"), ("base_height", "base height (m)"))
