@@ -20,6 +20,7 @@ SUBCOMMAND_MODULES = (
     "mapl.video.cli",
     "mapl.export.cli",
     "mapl.demo",
+    "mapl.ui.cli",
 )
 
 

@@ -29,6 +29,9 @@ APPLICATION_ID = 0x4D41504C  # "MAPL"
 SCHEMA_VERSION = 1
 SQLITE_MAGIC = b"SQLite format 3\x00"
 _CHUNK = 500  # ids per "IN (...)" query
+HUMAN_TEACHER = "human"  # the teacher of labels given in mapl ui
+HUMAN_MODEL_PREFIX = "human:"  # + who: the model part of their key
+HUMAN_QUERY = "momq"
 
 SCHEMA = """
 CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
@@ -446,3 +449,54 @@ class LabelStore:
         """Rows per table."""
         tables = ("trajectories", "pairs", "labels", "replies", "failures", "runs")
         return {t: self._con.execute(f"SELECT count(*) FROM {t}").fetchone()[0] for t in tables}
+
+    # --- inspection and human labels (mapl ui) -----------------------------------------------------------
+
+    def pair_rows(self) -> list[dict]:
+        """Every pair with its round, oldest first."""
+        rows = self._con.execute("SELECT pair_id, traj_a, traj_b, round, created FROM pairs ORDER BY pair_id")
+        return [dict(zip(("pair_id", "traj_a", "traj_b", "round", "created"), r, strict=True)) for r in rows]
+
+    def has_pair(self, pair_id: int) -> bool:
+        return self._con.execute("SELECT 1 FROM pairs WHERE pair_id = ?", (int(pair_id),)).fetchone() is not None
+
+    def replies_for(self, prompt_hash: str) -> list[dict]:
+        """Every cached reply to one prompt (all models and samples), as dicts."""
+        keys = ("model", "sample", "text", "prompt_tokens", "completion_tokens", "finish_reason", "created")
+        rows = self._con.execute(
+            f"SELECT {', '.join(keys)} FROM replies WHERE prompt_hash = ? ORDER BY model, sample", (prompt_hash,)
+        )
+        return [dict(zip(keys, r, strict=True)) for r in rows]
+
+    def prompt_pairs(self, prompt_hash: str) -> np.ndarray:
+        """The pair ids labelled from one prompt (its batch), in pair-id order."""
+        rows = self._con.execute(
+            "SELECT DISTINCT pair_id FROM labels WHERE prompt_hash = ? ORDER BY pair_id", (prompt_hash,)
+        )
+        return np.array([r[0] for r in rows], np.int64)
+
+    def add_human_label(self, pair_id: int, objective: str, answer: int, who: str) -> bool:
+        """Store a person's answer (0, 1 or 2 = equal) for one pair and objective; returns whether it was written.
+
+        The row is keyed under model ``human:WHO`` and query ``momq`` (one question per objective, so the MAPL
+        loop reads it like any teacher's label). It replaces only this person's earlier answer, never a row of
+        another teacher.
+        """
+        if answer not in (0, 1, 2):
+            raise ConfigError(f"answer must be 0, 1 or 2, got {answer!r}")
+        y = (0.0, 1.0, 0.5)[answer]
+        votes = [int(answer == v) for v in range(3)]
+        row = (int(pair_id), objective, HUMAN_QUERY, HUMAN_MODEL_PREFIX + who, y, y, *votes, 1, HUMAN_TEACHER,
+               HUMAN_TEACHER, None, time.time(), None)  # fmt: skip
+        with self._tx() as con:
+            try:
+                cur = con.execute(
+                    f"INSERT INTO labels VALUES ({','.join('?' * 15)}) "
+                    "ON CONFLICT (pair_id, objective, query, model) DO UPDATE SET label = excluded.label, "
+                    "soft = excluded.soft, votes_0 = excluded.votes_0, votes_1 = excluded.votes_1, "
+                    "votes_2 = excluded.votes_2, created = excluded.created WHERE labels.teacher = 'human'",
+                    row,
+                )
+            except sqlite3.IntegrityError:
+                raise ConfigError(f"pair {pair_id} is not in {self.path}") from None
+            return cur.rowcount == 1

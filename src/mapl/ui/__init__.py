@@ -1,0 +1,1 @@
+"""``mapl ui``: a local browser page to inspect a run's labelled pairs and to label pairs by hand."""

@@ -1,0 +1,189 @@
+"""The HTTP server of ``mapl ui``: a fixed set of routes over one run's store, loopback only by default.
+
+Safe by construction: GET serves the package's own static files and JSON built from the store, nothing from the
+file system by path; the one write is POST /api/label with a strictly checked JSON body. Requests whose Host is
+not the address the server was started for are refused (DNS rebinding), and every response says nosniff; the
+page runs under a Content-Security-Policy that allows only its own script and style files.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import json
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+from importlib import resources
+from pathlib import Path
+from typing import Any
+from urllib.parse import parse_qs, urlsplit
+
+from mapl.errors import ConfigError
+from mapl.prefs.store import LabelStore
+from mapl.ui.view import RunView
+
+STATIC = {
+    "/": ("index.html", "text/html; charset=utf-8"),
+    "/app.js": ("app.js", "text/javascript; charset=utf-8"),
+    "/style.css": ("style.css", "text/css; charset=utf-8"),
+}
+CSP = (
+    "default-src 'none'; script-src 'self'; style-src 'self'; img-src 'self'; connect-src 'self'; "
+    "base-uri 'none'; form-action 'none'; frame-ancestors 'none'"
+)
+MAX_BODY = 1024  # bytes of a label POST
+LOOPBACK_NAMES = ("localhost",)
+
+
+def is_loopback(host: str) -> bool:
+    if host in LOOPBACK_NAMES:
+        return True
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        return False
+
+
+class StoreThread:
+    """Runs every call on one thread that owns the store (an SQLite connection belongs to its opening thread)."""
+
+    def __init__(self, store_path: Path, run_dir: Path | None, who: str) -> None:
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="mapl-ui-store")
+        self.view: RunView = self._pool.submit(lambda: RunView(LabelStore.open(store_path), run_dir, who)).result()
+
+    def call(self, fn: Callable[[RunView], Any]) -> Any:
+        return self._pool.submit(fn, self.view).result()
+
+    def close(self) -> None:
+        self._pool.submit(lambda: self.view.store.close()).result()
+        self._pool.shutdown()
+
+
+class UIServer(ThreadingHTTPServer):
+    daemon_threads = True
+
+    def __init__(self, address: tuple[str, int], store: StoreThread, allowed_hosts: set[str]) -> None:
+        super().__init__(address, Handler)
+        self.store = store
+        self.allowed_hosts = allowed_hosts
+
+    @property
+    def url(self) -> str:
+        host, port = self.server_address[:2]
+        host = f"[{host}]" if ":" in host else host
+        return f"http://{host}:{port}/"
+
+
+def make_server(
+    store_path: Path, run_dir: Path | None, host: str = "127.0.0.1", port: int = 0, who: str = "me",
+    allow_remote: bool = False,
+) -> UIServer:  # fmt: skip
+    """A server (not yet serving) for one store; refuses a non-loopback ``host`` unless ``allow_remote``."""
+    if not is_loopback(host) and not allow_remote:
+        raise ConfigError(f"--host {host} is not a loopback address; add --allow-remote to serve it to others")
+    if not store_path.is_file():
+        raise ConfigError(f"{store_path}: no label store there")
+    store = StoreThread(store_path, run_dir, who)
+    try:
+        server = UIServer((host, port), store, set())
+    except OSError as exc:
+        store.close()
+        raise ConfigError(f"cannot listen on {host}:{port} ({exc.strerror or exc})") from None
+    bound = server.server_address[1]
+    names = {host, *LOOPBACK_NAMES, "127.0.0.1", "[::1]"} if is_loopback(host) else {host}
+    server.allowed_hosts = {f"{n}:{bound}" for n in names} | {f"[{host}]:{bound}"}
+    return server
+
+
+class Handler(BaseHTTPRequestHandler):
+    server: UIServer
+    server_version = "mapl-ui"
+    sys_version = ""
+
+    def log_message(self, format: str, *args: Any) -> None:  # quiet: the terminal shows the URL only
+        pass
+
+    # --- responses ---------------------------------------------------------------------------------------
+
+    def _send(self, status: int, body: bytes, ctype: str, extra: dict[str, str] | None = None) -> None:
+        self.send_response(status)
+        self.send_header("Content-Type", ctype)
+        self.send_header("Content-Length", str(len(body)))
+        self.send_header("X-Content-Type-Options", "nosniff")
+        self.send_header("Cache-Control", "no-store")
+        self.send_header("Referrer-Policy", "no-referrer")
+        for k, v in (extra or {}).items():
+            self.send_header(k, v)
+        self.end_headers()
+        if self.command != "HEAD":
+            self.wfile.write(body)
+
+    def _json(self, status: int, payload: Any) -> None:
+        self._send(status, json.dumps(payload, allow_nan=False).encode(), "application/json")
+
+    def _error(self, status: int, message: str) -> None:
+        self._json(status, {"error": message})
+
+    def _host_ok(self) -> bool:
+        if self.headers.get("Host", "") not in self.server.allowed_hosts:
+            self._error(421, "unexpected Host header")
+            return False
+        return True
+
+    # --- routes ------------------------------------------------------------------------------------------
+
+    def do_GET(self) -> None:
+        if not self._host_ok():
+            return
+        url = urlsplit(self.path)
+        if url.path in STATIC:
+            name, ctype = STATIC[url.path]
+            body = resources.files("mapl.ui").joinpath("static", name).read_bytes()
+            extra = {"Content-Security-Policy": CSP, "X-Frame-Options": "DENY"} if name.endswith(".html") else {}
+            return self._send(200, body, ctype, extra)
+        routes: dict[str, Callable[[RunView], Any]] = {
+            "/api/summary": RunView.summary,
+            "/api/pairs": RunView.pairs,
+            "/api/agreement": RunView.agreement,
+        }
+        if url.path in routes:
+            return self._json(200, self.server.store.call(routes[url.path]))
+        if url.path == "/api/pair":
+            ids = parse_qs(url.query).get("id", [])
+            if len(ids) != 1 or not ids[0].isdigit():
+                return self._error(400, "give one numeric id")
+            try:
+                return self._json(200, self.server.store.call(lambda v: v.pair(int(ids[0]))))
+            except KeyError:
+                return self._error(404, "no such pair")
+        self._error(404, "not found")
+
+    do_HEAD = do_GET
+
+    def do_POST(self) -> None:
+        if not self._host_ok():
+            return
+        if urlsplit(self.path).path != "/api/label":
+            return self._error(404, "not found")
+        origin = self.headers.get("Origin")
+        if origin is not None and urlsplit(origin).netloc not in self.server.allowed_hosts:
+            return self._error(403, "cross-origin request")
+        if self.headers.get("Content-Type", "").split(";")[0].strip() != "application/json":
+            return self._error(415, "send application/json")
+        try:
+            length = int(self.headers.get("Content-Length", ""))
+        except ValueError:
+            return self._error(411, "Content-Length required")
+        if not 0 < length <= MAX_BODY:
+            return self._error(413, "body too large")
+        try:
+            body = json.loads(self.rfile.read(length))
+            result = self.server.store.call(lambda v: v.add_label(body))
+        except (ValueError, ConfigError) as exc:  # JSONDecodeError is a ValueError
+            return self._error(400, str(exc))
+        self._json(200, result)
+
+    def _refuse(self) -> None:
+        self._error(405, "method not allowed")
+
+    do_PUT = do_DELETE = do_PATCH = do_OPTIONS = _refuse
