@@ -138,7 +138,7 @@ function renderPrompts(prompts) {
     if (p.computed) {
       part.append(el("p", { class: "muted" }, "answers computed by the rule teacher: no prompt or reply text"));
     } else {
-      part.append(el("p", {}, `this pair is pair ${p.position} of ${p.batch_pairs} in the request`));
+      part.append(el("p", {}, `this pair is "pair": ${p.position} of the ${p.batch_pairs} pairs in the request`));
       if (p.messages) {
         for (const m of p.messages) {
           part.append(el("details", {}, el("summary", {}, `${m.role} message (${m.content.length} characters)`),
