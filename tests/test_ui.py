@@ -18,7 +18,7 @@ from mapl.prefs.loopback import LoopbackLLM
 from mapl.prefs.objectives import load_objectives
 from mapl.prefs.prompts import build_queries
 from mapl.prefs.rule_teacher import RuleTeacher
-from mapl.prefs.store import LabelStore
+from mapl.prefs.store import LabelRows, LabelStore
 from mapl.ui.server import make_server
 
 from .prefs.helpers import filled_store
@@ -127,13 +127,19 @@ def test_label_is_written_with_provenance_and_strictly_checked(run):
     assert request(run["server"], "POST", "/api/pairs", ok)[0] == 404
 
 
+def llm_label(store: LabelStore, pair_id: int, model: str) -> None:
+    """An LLM's velocity label "second" (3 votes) for one pair, under ``model``."""
+    one = np.ones(1)
+    rows = LabelRows(
+        np.array([pair_id]), "velocity", "momq", model, one, one, np.array([[0, 3, 0]]), 3, "llm", "h", None
+    )
+    store.write_labels([rows])
+
+
 def test_human_label_never_overwrites_another_teacher(tmp_path):
     with LabelStore.open(tmp_path / "labels.sqlite") as store:
         pid = int(filled_store(store, 4, 2)[0])
-        store._con.execute(
-            "INSERT INTO labels VALUES (?, 'velocity', 'momq', 'human:x', 1, 1, 0, 3, 0, 3, 'llm', 'h', NULL, 0, NULL)",
-            (pid,),
-        )
+        llm_label(store, pid, "human:x")
         assert not store.add_human_label(pid, "velocity", 0, "x")
         assert store.labels()[0]["teacher"] == "llm" and store.labels()[0]["label"] == 1
         assert store.add_human_label(pid, "stability", 0, "x") and store.add_human_label(pid, "stability", 1, "x")
@@ -175,3 +181,13 @@ def test_agreement_and_expert(run, tmp_path):
     assert human["all"]["labeled"] == 1 and human["human_pairs"]["labeled"] == 1
     llm = next(r for r in got if r["source"].startswith("llm:"))
     assert llm["all"]["labeled"] == len(run["pair_ids"]) and llm["human_pairs"]["labeled"] == 1
+
+
+def test_human_labels_reach_the_scorer_data(tmp_path):
+    """The MAPL loop trains on preference_data(query="momq") of its store: a person's label is in it, and wins."""
+    with LabelStore.open(tmp_path / "labels.sqlite") as store:
+        pid = int(filled_store(store, 4, 2)[0])
+        llm_label(store, pid, "llm-x")
+        store.add_human_label(pid, "velocity", 0, "tester")
+        data = store.preference_data(["velocity", "stability"], query="momq")
+    assert data.pair_ids.tolist() == [pid] and data.label[0, 0] == 0.0 and np.isnan(data.label[0, 1])
