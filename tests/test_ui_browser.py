@@ -52,6 +52,13 @@ def test_label_a_pair_with_the_keyboard(ui):
             page.goto(ui["url"])
             page.wait_for_selector("body[data-ready='1']", timeout=10_000)
             assert page.locator("#pair-list li").count() == len(ui["pair_ids"])
+            split = page.locator("#pair-list li .flag", has_text="split").count()
+            page.select_option("#f-agreement", "split")
+            assert page.locator("#pair-list li").count() == split
+            page.select_option("#f-agreement", "")
+            page.fill("#f-search", "no such teacher")
+            assert page.locator("#pair-list li").count() == 0
+            page.fill("#f-search", "")
 
             page.locator("#pair-list li").first.click()
             page.wait_for_selector("#pair:not([hidden]) .reply-text")

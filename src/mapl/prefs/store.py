@@ -500,3 +500,11 @@ class LabelStore:
             except sqlite3.IntegrityError:
                 raise ConfigError(f"pair {pair_id} is not in {self.path}") from None
             return cur.rowcount == 1
+
+    def label_objectives(self) -> list[str]:
+        """The objectives that have at least one label, sorted."""
+        return [r[0] for r in self._con.execute("SELECT DISTINCT objective FROM labels ORDER BY objective")]
+
+    def rounds(self) -> list[int]:
+        """The rounds that drew pairs, sorted."""
+        return [r[0] for r in self._con.execute("SELECT DISTINCT round FROM pairs ORDER BY round")]

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import ipaddress
 import json
+import logging
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
@@ -22,6 +23,7 @@ from mapl.errors import ConfigError
 from mapl.prefs.store import LabelStore
 from mapl.ui.view import RunView
 
+log = logging.getLogger("mapl.ui")
 STATIC = {
     "/": ("index.html", "text/html; charset=utf-8"),
     "/app.js": ("app.js", "text/javascript; charset=utf-8"),
@@ -133,8 +135,21 @@ class Handler(BaseHTTPRequestHandler):
     # --- routes ------------------------------------------------------------------------------------------
 
     def do_GET(self) -> None:
-        if not self._host_ok():
-            return
+        if self._host_ok():
+            self._guarded(self._get)
+
+    def do_POST(self) -> None:
+        if self._host_ok():
+            self._guarded(self._post)
+
+    def _guarded(self, route: Callable[[], None]) -> None:
+        try:
+            route()
+        except Exception as exc:  # a bug: one JSON line for the page, never a traceback to the browser
+            log.exception("mapl ui: %s %s failed", self.command, urlsplit(self.path).path)
+            self._error(500, f"internal error ({type(exc).__name__})")
+
+    def _get(self) -> None:
         url = urlsplit(self.path)
         if url.path in STATIC:
             name, ctype = STATIC[url.path]
@@ -160,9 +175,7 @@ class Handler(BaseHTTPRequestHandler):
 
     do_HEAD = do_GET
 
-    def do_POST(self) -> None:
-        if not self._host_ok():
-            return
+    def _post(self) -> None:
         if urlsplit(self.path).path != "/api/label":
             return self._error(404, "not found")
         origin = self.headers.get("Origin")

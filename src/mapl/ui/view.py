@@ -24,6 +24,7 @@ from mapl.ui.expert import expert_labels
 
 # Features drawn in the pair view's plots.
 PLOT_FEATURES = ("commands", "lin_vel_xy", "yaw_rate", "base_height", "roll_pitch")
+DEFAULT_OBJECTIVES = ("velocity", "stability", "smoothness")
 WHO_PATTERN = re.compile(r"[A-Za-z0-9_.@-]{1,40}")
 
 
@@ -36,6 +37,16 @@ def source_name(label: dict) -> str:
 
 def _agrees(y: float, answer: float) -> bool:
     return float(y) == float(answer)
+
+
+def _finite(x: np.ndarray) -> list:
+    """Nested lists with None for NaN and infinities (JSON has neither)."""
+    ok = np.isfinite(x)
+    if ok.all():
+        return x.tolist()
+    out = x.astype(object)
+    out[~ok] = None
+    return out.tolist()
 
 
 class RunView:
@@ -51,8 +62,8 @@ class RunView:
     # --- the list ----------------------------------------------------------------------------------------
 
     def objectives(self) -> list[str]:
-        names = {row["objective"] for row in self.store.labels()}
-        return sorted(names | {"velocity", "stability", "smoothness"})
+        """The objectives a person can label: the built-in three and any other one the store has labels for."""
+        return sorted({*self.store.label_objectives(), *DEFAULT_OBJECTIVES})
 
     def summary(self) -> dict[str, Any]:
         labels = self.store.labels()
@@ -61,6 +72,7 @@ class RunView:
             "who": self.who,
             "objectives": self.objectives(),
             "teachers": sorted({source_name(r) for r in labels}),
+            "rounds": self.store.rounds(),
             "counts": self.store.counts(),
             "has_expert": bool(self.expert),
         }
@@ -116,7 +128,7 @@ class RunView:
             if r["teacher"] != HUMAN_TEACHER and r["prompt_hash"] not in prompts:
                 prompts[r["prompt_hash"]] = self._prompt(r, pair_id)
         features = {
-            side: {k: v[0].tolist() for k, v in arrays.items() if k in PLOT_FEATURES}
+            side: {k: _finite(v[0]) for k, v in arrays.items() if k in PLOT_FEATURES}
             for side, arrays in (("a", batch.a), ("b", batch.b))
         }
         return {

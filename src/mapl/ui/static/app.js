@@ -34,7 +34,8 @@ function fill(select, values) {
 
 function matches(p) {
   const objective = $("f-objective").value, teacher = $("f-teacher").value, kind = $("f-agreement").value;
-  const words = $("f-search").value.trim().toLowerCase();
+  const words = $("f-search").value.trim().toLowerCase(), round = $("f-round").value;
+  if (round && String(p.round) !== round) return false;
   const labels = p.labels.filter(l => (!objective || l.objective === objective) && (!teacher || l.source === teacher));
   if ((objective || teacher) && !labels.length && kind !== "unlabelled") return false;
   if (kind === "split" && !labels.some(l => l.split)) return false;
@@ -83,7 +84,8 @@ const PLOTS = [
 
 function plot(title, series) {
   const w = 240, h = 110, pad = 26;
-  const all = series.flatMap(s => s.values);
+  const all = series.flatMap(s => s.values).filter(Number.isFinite);
+  if (!all.length) return el("figure", {}, el("figcaption", {}, title + ": no finite values"));
   let lo = Math.min(...all), hi = Math.max(...all);
   if (hi - lo < 1e-6) { lo -= 0.05; hi += 0.05; }
   const svg = svgEl("svg", { width: w, height: h, viewBox: `0 0 ${w} ${h}`, role: "img" });
@@ -95,8 +97,8 @@ function plot(title, series) {
   }
   for (const s of series) {
     const n = s.values.length;
-    const pts = s.values.map((v, i) =>
-      `${pad + (i * (w - pad - 6)) / Math.max(1, n - 1)},${8 + ((hi - v) * (h - pad / 2 - 8)) / (hi - lo)}`);
+    const pts = s.values.flatMap((v, i) => Number.isFinite(v) ?
+      [`${pad + (i * (w - pad - 6)) / Math.max(1, n - 1)},${8 + ((hi - v) * (h - pad / 2 - 8)) / (hi - lo)}`] : []);
     svg.append(svgEl("polyline", { class: s.cls, points: pts.join(" ") }));
   }
   return el("figure", {}, svg, el("figcaption", {}, title));
@@ -259,9 +261,10 @@ function showTab(name) {
 async function start() {
   state.summary = await getJSON("/api/summary");
   $("store").textContent = `${state.summary.store} (labelling as human:${state.summary.who})`;
+  fill($("f-round"), state.summary.rounds);
   fill($("f-objective"), state.summary.objectives);
   fill($("f-teacher"), state.summary.teachers);
-  for (const id of ["f-objective", "f-teacher", "f-agreement"]) $(id).addEventListener("change", renderList);
+  for (const id of ["f-round", "f-objective", "f-teacher", "f-agreement"]) $(id).addEventListener("change", renderList);
   $("f-search").addEventListener("input", renderList);
   $("tab-pairs").addEventListener("click", () => showTab("pairs"));
   $("tab-agreement").addEventListener("click", () => showTab("agreement"));
