@@ -70,10 +70,9 @@ def test_label_a_pair_with_the_keyboard(ui):
             assert page.locator("#plots svg").count() == 6
 
             page.locator("#f-search").blur()
+            # typed at once: keys wait for the label before them, so each goes to its own objective
             page.keyboard.press("1")  # first objective (alphabetical: smoothness): first better
-            page.wait_for_selector("#label-status:has-text('stored')")
             page.keyboard.press("e")  # stability: equal
-            page.wait_for_selector("#objective-steps span.done >> nth=1")
             page.keyboard.press("s")  # velocity: skipped, then the next pair opens
             page.wait_for_selector(f"#pair-title:has-text('Pair {int(ui['pair_ids'][1])}:')")
             if os.environ.get("MAPL_UI_SCREENSHOT"):

@@ -60,7 +60,7 @@ function renderList() {
     if (p.split) li.append(el("span", { class: "flag" }, "split"));
     if (p.against_expert) li.append(el("span", { class: "flag" }, "vs expert"));
     if (p.pair_id === state.current) li.classList.add("current");
-    li.addEventListener("click", () => openPair(p.pair_id));
+    li.addEventListener("click", () => enqueue(() => openPair(p.pair_id)));
     list.append(li);
   }
   $("list-count").textContent = `${state.shown.length} of ${state.pairs.length} pairs`;
@@ -192,10 +192,16 @@ async function openPair(id) {
 }
 
 function move(delta) {
-  if (!state.shown.length) return;
+  if (!state.shown.length) return Promise.resolve();
   const i = state.shown.findIndex(p => p.pair_id === state.current);
   const next = state.shown[Math.min(state.shown.length - 1, Math.max(0, i < 0 ? 0 : i + delta))];
-  if (next) openPair(next.pair_id);
+  return next ? openPair(next.pair_id) : Promise.resolve();
+}
+
+// Keys pressed while a label is being stored wait their turn, so each answer goes to the objective shown next.
+let pending = Promise.resolve();
+function enqueue(job) {
+  pending = pending.then(job).catch(err => { $("label-status").textContent = "error: " + err.message; });
 }
 
 async function answer(value) {
@@ -212,8 +218,8 @@ async function answer(value) {
       $("label-status").textContent = "not stored: " + (got.error || "a label of another teacher has this key");
       return;
     }
-    $("label-status").textContent = `stored ${objective}: ${["first", "second", "equal"][value]}`;
     state.pair = await getJSON("/api/pair?id=" + state.pair.pair_id);
+    $("label-status").textContent = `stored ${objective}: ${["first", "second", "equal"][value]}`;
   }
   state.step += 1;
   if (state.step >= state.pair.objectives.length) {
@@ -269,13 +275,13 @@ async function start() {
   $("tab-pairs").addEventListener("click", () => showTab("pairs"));
   $("tab-agreement").addEventListener("click", () => showTab("agreement"));
   for (const b of document.querySelectorAll(".answers button")) {
-    b.addEventListener("click", () => answer(b.dataset.answer === "skip" ? "skip" : Number(b.dataset.answer)));
+    b.addEventListener("click", () => enqueue(() => answer(b.dataset.answer === "skip" ? "skip" : Number(b.dataset.answer))));
   }
   document.addEventListener("keydown", ev => {
     if (ev.target instanceof HTMLInputElement || ev.target instanceof HTMLSelectElement || ev.ctrlKey || ev.metaKey || ev.altKey) return;
-    if (ev.key in ANSWER_KEYS) { ev.preventDefault(); answer(ANSWER_KEYS[ev.key]); }
-    else if (ev.key === "j" || ev.key === "ArrowDown") { ev.preventDefault(); move(1); }
-    else if (ev.key === "k" || ev.key === "ArrowUp") { ev.preventDefault(); move(-1); }
+    if (ev.key in ANSWER_KEYS) { ev.preventDefault(); enqueue(() => answer(ANSWER_KEYS[ev.key])); }
+    else if (ev.key === "j" || ev.key === "ArrowDown") { ev.preventDefault(); enqueue(() => move(1)); }
+    else if (ev.key === "k" || ev.key === "ArrowUp") { ev.preventDefault(); enqueue(() => move(-1)); }
   });
   await loadPairs();
   document.body.dataset.ready = "1";
