@@ -82,6 +82,7 @@ def test_label_a_pair_with_the_keyboard(ui):
 
             page.locator("#tab-agreement").click()
             page.wait_for_selector("#agreement h3")
+            assert page.locator("#agreement").is_visible() and not page.locator("#pairs-view").is_visible()
             assert "human:tester" in page.locator("#agreement").text_content()
             assert page.evaluate("typeof window.pwned") == "undefined" and not errors
         finally:

@@ -179,7 +179,9 @@ function renderSteps() {
 async function openPair(id) {
   state.current = id;
   state.pair = await getJSON("/api/pair?id=" + encodeURIComponent(id));
-  state.step = 0;
+  const mine = "human:" + state.summary.who;
+  const open = state.pair.objectives.findIndex(o => !state.pair.labels.some(l => l.source === mine && l.objective === o));
+  state.step = Math.max(0, open);  // the first objective I have not answered
   $("pair-empty").hidden = true;
   $("pair").hidden = false;
   $("pair-title").textContent = `Pair ${id}: trajectory ${state.pair.traj_a} (first) vs ${state.pair.traj_b} (second)`;
