@@ -6,7 +6,9 @@
 LLM path: the real openai client, the labeler's thread pool at the default concurrency, SQLite writes, against
 a loopback OpenAI-compatible server in this process that answers from the rule teacher (so client and server
 share the CPU). Rule teacher: its vectorised decision on 100,000 pairs per objective, and the same labeling run
-as the LLM path (prompts rendered, replies cached and parsed, votes stored) with the rule teacher answering.
+through the labeler's direct path (the rule teacher computes its answers: no prompts, reply text or cache; K
+calls per batch of up to DIRECT_BATCH pairs, votes stored as for the LLM path). ``cpu_s`` is the process's CPU
+time for the run, a steadier figure than the wall time on a shared machine.
 """
 
 from __future__ import annotations
@@ -50,9 +52,9 @@ def filled_store(path: Path, trajectories: int, pairs: int) -> tuple[LabelStore,
 
 
 def timed_label(store, teacher, queries, pair_ids, votes):
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     summary = Labeler(store, teacher, queries, LabelSettings(votes=votes)).label(pair_ids)
-    return time.perf_counter() - start, summary
+    return time.perf_counter() - start, time.process_time() - cpu, summary
 
 
 def main() -> None:
@@ -69,7 +71,7 @@ def main() -> None:
         store, pair_ids = filled_store(Path(tmp) / "llm.sqlite", 1000, args.pairs)
         with LoopbackLLM(delay=args.delay) as server:
             config = LLMConfig(model="loopback", base_url=server.base_url, timeout=30)
-            wall, s = timed_label(store, LLMTeacher(config, api_key="bench"), queries, pair_ids, args.votes)
+            wall, _, s = timed_label(store, LLMTeacher(config, api_key="bench"), queries, pair_ids, args.votes)
         assert s.batches_done == s.batches, s.lines()
         results["llm_loopback"] = {
             "pairs": args.pairs,
@@ -86,11 +88,13 @@ def main() -> None:
         store.close()
 
         store, pair_ids = filled_store(Path(tmp) / "rule.sqlite", 1000, args.pairs)
-        wall, s = timed_label(store, RuleTeacher(), queries, pair_ids, args.votes)
+        wall, cpu, s = timed_label(store, RuleTeacher(), queries, pair_ids, args.votes)
         store.close()
+        assert s.batches_done == s.batches and s.labels_written == args.pairs * len(queries), s.lines()
         results["rule_labeler"] = {
             "requests": s.requests,
-            "wall_s": round(wall, 2),
+            "wall_s": round(wall, 3),
+            "cpu_s": round(cpu, 3),
             "pair_labels_per_s": round(args.pairs * len(queries) / wall, 1),
         }
 

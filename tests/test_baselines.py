@@ -52,9 +52,9 @@ def test_objective_subset_and_votes_switches_change_what_is_asked(tmp_path):
     assert labelled_objectives(run) == {"velocity"}  # no stability or smoothness labels were requested
     assert load_scorer(run / "checkpoints" / "scorer.pt").objectives == ["velocity"]  # one head
     with LabelStore.open(run / "labels.sqlite") as store:
-        samples = store._con.execute("SELECT DISTINCT sample FROM replies").fetchall()
+        answers = store._con.execute("SELECT DISTINCT votes_0 + votes_1 + votes_2 FROM labels").fetchall()
         votes = store._con.execute("SELECT DISTINCT samples FROM labels").fetchall()
-    assert samples == [(0,)] and votes == [(1,)]  # K = 1: one answer per prompt, one vote per label
+    assert answers == [(1,)] and votes == [(1,)]  # K = 1: one answer per pair, one vote per label
     assert config(run)["mapl"]["reward_mode"] == "score"
 
 

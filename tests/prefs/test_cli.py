@@ -102,7 +102,7 @@ def test_label_with_the_rule_teacher_then_export(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "rule-teacher" in out and "labels written: 90" in out
     assert main(args) == 0  # a rerun does nothing
-    assert "0 labeled, 6 already done" in capsys.readouterr().out
+    assert "0 labeled, 3 already done" in capsys.readouterr().out  # the rule teacher: one batch per query
     store = str(tmp_path / "labels.sqlite")
     assert main(["labels", "export", "--store", store, "--format", "csv"]) == 0
     rows = list(csv.DictReader(io.StringIO(capsys.readouterr().out)))

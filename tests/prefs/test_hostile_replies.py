@@ -26,6 +26,7 @@ class Scripted(RuleTeacher):
     """The exact rule teacher, except that its first replies are the given texts (or errors)."""
 
     model = "scripted"
+    answers = None  # replies are what these tests send: the text path, not the rule teacher's direct one
 
     def __init__(self, *first: str | TeacherError) -> None:
         super().__init__(error_rates={"all": 0.0}, sample_flip_rate=0.0)

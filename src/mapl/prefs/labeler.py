@@ -1,20 +1,27 @@
 """Labeling pairs: batches of pairs -> prompts -> K answers each (cached) -> majority vote -> label store.
 
-The same for every teacher. Per (query, batch of pairs) a job asks K samples; each sample's reply is cached the
-moment it arrives, then parsed; an incomplete reply is re-asked (at most ``max_reasks`` times, each re-ask its
-own cached conversation) and the most complete answer is kept. A reply the parser cannot read (too large, or a
-parser failure) is marked so in the store: a rerun re-asks instead of reading it again. When all K samples of
-a job are in, the votes are written in one transaction. A job with a sample that got no reply at all (the
-transport gave up) writes nothing and is recorded as failed, so that a later run asks just the missing
-samples. Requests run in a thread pool of the teacher's ``concurrency``; only this thread touches the store.
+The text path, for a teacher that writes replies. Per (query, batch of pairs) a job asks K samples; each
+sample's reply is cached the moment it arrives, then parsed; an incomplete reply is re-asked (at most
+``max_reasks`` times, each re-ask its own cached conversation) and the most complete answer is kept. A reply the
+parser cannot read (too large, or a parser failure) is marked so in the store: a rerun re-asks instead of
+reading it again. When all K samples of a job are in, the votes are written in one transaction. A job with a
+sample that got no reply at all (the transport gave up) writes nothing and is recorded as failed, so that a
+later run asks just the missing samples. Requests run in a thread pool of the teacher's ``concurrency``; only
+this thread touches the store.
+
+The direct path, for a teacher that computes its answers (``DirectTeacher``: the rule teacher): batches of up
+to ``DIRECT_BATCH`` pairs, K calls of ``teacher.answers`` each, and the same vote and label rows; no prompt is
+rendered and nothing goes to the reply cache (asking again is free and gives the same answers). A label's
+``prompt_hash`` is then :func:`answers_hash` of the query, the teacher's settings and the batch's pair ids.
 """
 
 from __future__ import annotations
 
+import hashlib
 import logging
 import time
 from collections import Counter, deque
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
 from dataclasses import dataclass, field
 
@@ -24,17 +31,18 @@ from tqdm import tqdm
 from mapl.prefs.parsing import MISSING, RECOVERED_KINDS, TOO_LARGE, ParseResult, parse_reply
 from mapl.prefs.prompts import PairBatch, Prompt, Query, reask, render
 from mapl.prefs.store import LabelRows, LabelStore
-from mapl.prefs.teacher import FatalTeacherError, Reply, Request, Teacher, TeacherError
-from mapl.prefs.votes import vote
+from mapl.prefs.teacher import FatalTeacherError, Reply, Request, Teacher, TeacherError, computes_answers
+from mapl.prefs.votes import Votes, vote
 
 log = logging.getLogger("mapl.prefs")
 UNREADABLE = "unreadable_reply"  # the parser failed on it: marked in the store and never read again
+DIRECT_BATCH = 10_000  # pairs per call of a teacher that computes its answers: no prompt to keep short
 
 
 @dataclass(frozen=True)
 class LabelSettings:
     votes: int = 3  # K answers per batch (the paper studies 1, 3, 5)
-    batch_size: int = 20  # pairs per request
+    batch_size: int = 20  # pairs per request (a teacher that computes its answers takes DIRECT_BATCH)
     max_reasks: int = 2  # follow-ups after an unusable reply, per sample
     overwrite: bool = False  # re-vote pairs that already have a label (from cached replies where possible)
     progress: bool = False  # tqdm bar on stderr
@@ -48,7 +56,7 @@ class LabelSummary:
     batches_done: int = 0
     batches_skipped: int = 0  # already labeled before this call
     batches_failed: int = 0
-    requests: int = 0  # requests answered by the teacher in this call (re-asks included, HTTP retries not)
+    requests: int = 0  # teacher calls answered in this call (re-asks included, HTTP retries not)
     cache_hits: int = 0  # replies served from the store instead
     reasks: int = 0
     labels_written: int = 0
@@ -136,24 +144,30 @@ class Labeler:
     def label(self, pair_ids: np.ndarray) -> LabelSummary:
         """Label the stored pairs ``pair_ids`` for every query; returns what happened.
 
-        Batches are the consecutive runs of ``batch_size`` pairs of ``pair_ids``, so the same call after a crash
-        rebuilds the same prompts and finds their replies in the cache.
+        Batches are the consecutive runs of ``batch_size`` pairs of ``pair_ids`` (``DIRECT_BATCH`` for a teacher
+        that computes its answers), so the same call after a crash rebuilds the same batches, and the same
+        prompts, whose replies it finds in the cache.
         """
         started = time.perf_counter()
         s = LabelSummary()
         self._summary = s
         pair_ids = np.asarray(pair_ids, np.int64)
-        size = self.settings.batch_size
+        direct = computes_answers(self.teacher)
+        size = DIRECT_BATCH if direct else self.settings.batch_size
         chunks = [pair_ids[i : i + size] for i in range(0, len(pair_ids), size)]
         s.batches = len(chunks) * len(self.queries)
         settings = {**self.settings.__dict__, "queries": [q.name for q in self.queries], "pairs": len(pair_ids)}
         settings |= getattr(self.teacher, "settings", lambda: {"teacher": self.teacher.name})()
+        settings["answers"] = f"direct, {size} pairs per call" if direct else "text"
         self._run_id = self.store.start_run(settings)
         usage_before = self.teacher.usage()
         bar = tqdm(total=s.batches, unit="batch", disable=not self.settings.progress, dynamic_ncols=True)
         self._bar = bar
         try:
-            self._loop(self._jobs(chunks))
+            if direct:
+                self._label_direct(chunks)
+            else:
+                self._loop(self._jobs(chunks))
         finally:
             bar.close()
             s.teacher = _delta(self.teacher.usage(), usage_before)
@@ -165,13 +179,19 @@ class Labeler:
 
     # --- jobs --------------------------------------------------------------------------------------------
 
+    def _pending(self, query: Query, chunk: np.ndarray) -> bool:
+        """Whether the batch needs labeling; one whose pairs all have every output's label is counted skipped."""
+        done = [self.store.labeled(chunk, out, query.strategy, self.teacher.model) for out in query.outputs]
+        if self.settings.overwrite or not all(d.all() for d in done):
+            return True
+        self._summary.batches_skipped += 1
+        self._bar.update()
+        return False
+
     def _jobs(self, chunks: list[np.ndarray]) -> Iterator[_Job]:
         for query in self.queries:
             for chunk in chunks:
-                done = [self.store.labeled(chunk, out, query.strategy, self.teacher.model) for out in query.outputs]
-                if not self.settings.overwrite and all(d.all() for d in done):
-                    self._summary.batches_skipped += 1
-                    self._bar.update()
+                if not self._pending(query, chunk):
                     continue
                 batch = self.store.pair_batch(chunk)
                 prompt = render(query, batch)
@@ -222,24 +242,23 @@ class Labeler:
     def _ask(self, slot: _Slot) -> Reply | TeacherError:
         """Runs in a worker thread: the teacher's answer, or the error that stopped it (never raises)."""
         request = Request(slot.job.query, slot.job.batch, slot.sample, slot.prompt)
-        try:
-            return self.teacher.ask(request)
-        except TeacherError as exc:
-            return exc
-        except Exception as exc:  # a broken teacher must not kill the run or lose other replies
-            return TeacherError("teacher_crashed", f"{type(exc).__name__}: {exc}")
+        return _guarded(lambda: self.teacher.ask(request))
+
+    def _unanswered(self, error: TeacherError) -> str:
+        """Count a request that got no answer; the state its sample takes: aborted (the run stops) or failed."""
+        s = self._summary
+        if isinstance(error, FatalTeacherError):
+            s.stopped = s.stopped or f"{error.kind}: {error}"
+            return "aborted"
+        s.transport_failures[error.kind] += 1
+        log.warning("request failed (%s): %s", error.kind, error)
+        return "failed"
 
     def _outcome(self, slot: _Slot, result: Reply | TeacherError, ready: deque[_Slot]) -> None:
         s = self._summary
         if isinstance(result, TeacherError):
-            if isinstance(result, FatalTeacherError):
-                s.stopped = s.stopped or f"{result.kind}: {result}"
-                self._close(slot, "aborted")
-            else:
-                s.transport_failures[result.kind] += 1
-                log.warning("request failed (%s): %s", result.kind, result)
-                slot.error = result.kind
-                self._close(slot, "failed")
+            slot.error = result.kind
+            self._close(slot, self._unanswered(result))
             return
         s.requests += 1
         self.store.put_reply(slot.job.model, slot.prompt.hash, slot.sample, result)
@@ -303,45 +322,107 @@ class Labeler:
         if job.closed or not job.finished:
             return
         job.closed = True
-        s, states = self._summary, {slot.state for slot in job.slots}
+        states = {slot.state for slot in job.slots}
         if "aborted" in states:
             return  # stopped early: a later run asks the rest
         self._bar.update()
         if "failed" in states:
-            s.batches_failed += 1
-            s.pairs_without_label += len(job.batch) * len(job.query.outputs)
             kinds = ",".join(sorted({slot.error for slot in job.slots if slot.error}))
-            self.store.record_failure(self._run_id, job.query.name, job.prompt.hash, job.batch.pair_ids, kinds)
+            self._fail(job.query, job.batch, job.prompt.hash, kinds)
             return
         answers = np.stack([slot.best.values for slot in job.slots], axis=0)  # (K, outputs, n)
-        rows = [self._rows(job, j, vote(answers[:, j])) for j in range(len(job.query.outputs))]
+        self._write(job.query, job.batch, job.prompt.hash, answers)
+
+    def _fail(self, query: Query, batch: PairBatch, prompt_hash: str, kinds: str) -> None:
+        """A batch with a sample that got no answer: no labels, a failure row, counted."""
+        s = self._summary
+        s.batches_failed += 1
+        s.pairs_without_label += len(batch) * len(query.outputs)
+        self.store.record_failure(self._run_id, query.name, prompt_hash, batch.pair_ids, kinds)
+
+    def _write(self, query: Query, batch: PairBatch, prompt_hash: str, answers: np.ndarray) -> None:
+        """Vote the K samples' answers (K, outputs, n) and store the labels of one batch."""
+        s = self._summary
+        rows = [self._rows(query, batch, prompt_hash, j, vote(answers[:, j])) for j in range(len(query.outputs))]
         s.labels_written += self.store.write_labels(rows, overwrite=self.settings.overwrite)
         unvoted = np.stack([r.counts.sum(axis=1) == 0 for r in rows])  # (outputs, n)
         s.pairs_without_label += int(unvoted.sum())
         if unvoted.any():
-            pairs = job.batch.pair_ids[unvoted.any(axis=0)]
-            self.store.record_failure(self._run_id, job.query.name, job.prompt.hash, pairs, "no_valid_answer")
+            pairs = batch.pair_ids[unvoted.any(axis=0)]
+            self.store.record_failure(self._run_id, query.name, prompt_hash, pairs, "no_valid_answer")
         if unvoted.all():
             s.batches_failed += 1
         else:
             s.batches_done += 1
         self._bar.set_postfix(req=s.requests, cache=s.cache_hits, failed=s.batches_failed, refresh=False)
 
-    def _rows(self, job: _Job, j: int, votes) -> LabelRows:
+    def _rows(self, query: Query, batch: PairBatch, prompt_hash: str, j: int, votes: Votes) -> LabelRows:
         return LabelRows(
-            pair_ids=job.batch.pair_ids,
-            objective=job.query.outputs[j],
-            query=job.query.strategy,
+            pair_ids=batch.pair_ids,
+            objective=query.outputs[j],
+            query=query.strategy,
             model=self.teacher.model,
             label=votes.label,
             soft=votes.soft,
             counts=votes.counts,
             samples=self.settings.votes,
             teacher=self.teacher.name,
-            prompt_hash=job.prompt.hash,
+            prompt_hash=prompt_hash,
             temperature=self.teacher.temperature,
             run_id=self._run_id,
         )
+
+    # --- the direct path ---------------------------------------------------------------------------------
+
+    def _label_direct(self, chunks: list[np.ndarray]) -> None:
+        for chunk in chunks:  # chunk by chunk, so that every query uses the features read once
+            batch = None
+            for query in self.queries:
+                if self._summary.stopped:
+                    return  # a later run asks the rest
+                if self._pending(query, chunk):
+                    batch = self.store.pair_batch(chunk) if batch is None else batch
+                    self._direct_batch(query, batch)
+
+    def _direct_batch(self, query: Query, batch: PairBatch) -> None:
+        """K calls of the teacher's ``answers`` for one batch, voted and stored as the text path does."""
+        prompt_hash = answers_hash(query, self.teacher.cache_model(query), batch.pair_ids)
+        samples = []
+        for k in range(self.settings.votes):
+            got = _guarded(lambda k=k: self._answers(query, batch, k))
+            if isinstance(got, TeacherError):
+                if self._unanswered(got) == "failed":
+                    self._bar.update()
+                    self._fail(query, batch, prompt_hash, got.kind)
+                return  # the other samples would not make a label: nothing is cached to reuse
+            self._summary.requests += 1
+            samples.append(got)
+        self._bar.update()
+        self._write(query, batch, prompt_hash, np.stack(samples))
+
+    def _answers(self, query: Query, batch: PairBatch, sample: int) -> np.ndarray:
+        """One sample's answers (outputs, n) from a teacher that computes them."""
+        got = self.teacher.answers(query, batch, sample)  # type: ignore[attr-defined]
+        values = np.stack([np.asarray(got[out]) for out in query.outputs])
+        if values.shape != (len(query.outputs), len(batch)):
+            raise ValueError(f"answers of shape {values.shape} for {len(query.outputs)} outputs x {len(batch)} pairs")
+        return values
+
+
+def answers_hash(query: Query, model: str, pair_ids: np.ndarray) -> str:
+    """The ``prompt_hash`` of labels from computed answers: the query, the teacher's settings, the pairs."""
+    head = f"{query.strategy}:{','.join(query.outputs)}:{model}\0".encode()
+    return hashlib.sha256(head + np.asarray(pair_ids, "<i8").tobytes()).hexdigest()[:32]
+
+
+def _guarded(call: Callable[[], Reply | np.ndarray]) -> Reply | np.ndarray | TeacherError:
+    """The teacher's answer, or the error that stopped it (never raises)."""
+    try:
+        return call()
+    except TeacherError as exc:
+        return exc
+    except Exception as exc:  # a broken teacher must not kill the run or lose other replies
+        return TeacherError("teacher_crashed", f"{type(exc).__name__}: {exc}")
 
 
 def _delta(after: dict[str, float], before: dict[str, float]) -> dict[str, float]:

@@ -12,6 +12,7 @@ It is NOT a result and not ground truth: it applies each objective's decision ru
 
 "Wrong" swaps 0 and 1, and turns "equal" into a side. Mistakes are drawn from a hash of (pair, objective,
 sample, seed), so answers are reproducible and independent of batching. Everything is vectorised over pairs.
+The labeler takes them as arrays (``answers``); ``ask`` writes the same answers as JSON text, for the text path.
 """
 
 from __future__ import annotations
@@ -157,6 +158,11 @@ class RuleTeacher:
             for o in q.objectives:
                 if o.rule is None:
                     raise ConfigError(f"objective {o.name!r} has no rule_teacher block: use an LLM teacher for it")
+
+    def answers(self, query: Query, batch: PairBatch, sample: int) -> dict[str, np.ndarray]:
+        """One request answered directly (:class:`~mapl.prefs.teacher.DirectTeacher`): what ``ask`` writes as JSON."""
+        self.requests += 1
+        return self.decide(query, batch, sample)
 
     def ask(self, request: Request) -> Reply:
         self.requests += 1

@@ -3,6 +3,10 @@
 A teacher answers one request (a query, a batch of pairs, a sample index, the rendered prompt) with raw reply
 text. Everything around it (caching, voting, re-asking, storing) is the labeler's job and works the same for
 every teacher; retries of a failed transport are the LLM teacher's own business.
+
+A teacher that computes its answers (free, and deterministic given its settings and the pairs: the rule teacher)
+may also offer ``answers`` (:class:`DirectTeacher`): the labeler then asks it for arrays directly, with no prompt,
+reply text or reply cache, and votes and stores them as it does parsed replies.
 """
 
 from __future__ import annotations
@@ -10,6 +14,8 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Protocol
+
+import numpy as np
 
 from mapl.prefs.prompts import PairBatch, Prompt, Query
 
@@ -63,3 +69,16 @@ class Teacher(Protocol):
     def usage(self) -> dict[str, float]:
         """Counters for the run summary (requests, tokens, cost...)."""
         ...
+
+
+class DirectTeacher(Teacher, Protocol):
+    """A teacher whose answers are computed, not written: asking it again gives the same answers at no cost."""
+
+    def answers(self, query: Query, batch: PairBatch, sample: int) -> dict[str, np.ndarray]:
+        """Per output of ``query``, answers (n,) in {0, 1, 2} (-1: none) for sample ``sample``; or raise."""
+        ...
+
+
+def computes_answers(teacher: Teacher) -> bool:
+    """Whether ``teacher`` is a :class:`DirectTeacher` (a subclass may opt out with ``answers = None``)."""
+    return callable(getattr(teacher, "answers", None))
