@@ -165,10 +165,10 @@ def test_agreement_and_expert(run, tmp_path):
     cell = data["objectives"]["velocity"]["pairs"][0]
     assert cell["common"] == len(run["pair_ids"]) and 0 <= cell["agree"] <= cell["common"]
 
-    from mapl.eval.ranking import EXPERT_SPLIT
+    from mapl.eval import ranking
     from mapl.ui.view import RunView
 
-    terms = [t for ts in EXPERT_SPLIT.values() for t in ts]
+    terms = [t for ts in ranking.EXPERT_SPLIT.values() for t in ts]
     sums = np.random.default_rng(0).normal(size=(len(run["pair_ids"]), 2, len(terms)))
     meta = json.dumps({"terms": terms, "settings": {}, "info": {}})
     np.savez(run["dir"] / "rollout.npz", pair_ids=run["pair_ids"], traj=np.zeros((len(sums), 2)), sums=sums,
@@ -177,10 +177,14 @@ def test_agreement_and_expert(run, tmp_path):
         store.add_human_label(int(run["pair_ids"][0]), "velocity", 0, "tester")
         view = RunView(store, run["dir"], "tester")
         got = view.agreement()["objectives"]["velocity"]["expert"]
+        llm_y = [r["label"] for r in store.labels("velocity") if r["teacher"] == "llm"]
+    # what mapl accuracy reports for these labels
+    parts = ranking.expert_parts({t: sums[:, :, j] for j, t in enumerate(terms)})
+    want = ranking.agreement(np.array(llm_y), ranking.expert_preference(*parts["velocity"].T))
     human = next(r for r in got if r["source"] == "human:tester")
     assert human["all"]["labeled"] == 1 and human["human_pairs"]["labeled"] == 1
     llm = next(r for r in got if r["source"].startswith("llm:"))
-    assert llm["all"]["labeled"] == len(run["pair_ids"]) and llm["human_pairs"]["labeled"] == 1
+    assert llm["all"] == want and llm["human_pairs"]["labeled"] == 1
 
 
 def test_human_labels_reach_the_scorer_data(tmp_path):

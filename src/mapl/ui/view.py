@@ -29,10 +29,13 @@ WHO_PATTERN = re.compile(r"[A-Za-z0-9_.@-]{1,40}")
 
 
 def source_name(label: dict) -> str:
-    """One teacher setting, as the agreement view names it: ``teacher:model`` (``human:who`` for people)."""
+    """One teacher setting, as the page names it: ``teacher:model query`` (``human:who`` for people).
+
+    The query is part of it: ``mapl accuracy`` asks the same teacher under momq, mosq and sosq.
+    """
     if label["teacher"] == HUMAN_TEACHER:
         return label["model"]
-    return f"{label['teacher']}:{label['model']}"
+    return f"{label['teacher']}:{label['model']} {label['query']}"
 
 
 def _agrees(y: float, answer: float) -> bool:
