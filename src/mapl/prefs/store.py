@@ -379,10 +379,11 @@ class LabelStore:
         with self._tx() as con:
             for r in rows:
                 ok = ~np.isnan(r.label)
-                values = [
-                    (int(p), r.objective, r.query, r.model, float(y), float(s), *map(int, c), r.samples, r.teacher,
-                     r.prompt_hash, r.temperature, now, r.run_id)
-                    for p, y, s, c in zip(r.pair_ids[ok], r.label[ok], r.soft[ok], r.counts[ok], strict=True)
+                columns = (r.pair_ids[ok], r.label[ok], r.soft[ok], r.counts[ok])
+                values = [  # .tolist() gives Python numbers in one call per column, not one per value
+                    (p, r.objective, r.query, r.model, y, s, *c, r.samples, r.teacher, r.prompt_hash, r.temperature,
+                     now, r.run_id)
+                    for p, y, s, c in zip(*(np.asarray(col).tolist() for col in columns), strict=True)
                 ]  # fmt: skip
                 con.executemany(f"{verb} INTO labels VALUES ({','.join('?' * 15)})", values)
                 count += len(values)
