@@ -43,6 +43,8 @@ QVEL_BASE, QVEL_JOINTS = slice(0, 6), slice(6, 18)
 ST_TIME, ST_QPOS, ST_QVEL = 0, slice(1, 20), slice(20, 38)
 ROLLOUT_CLOCK = 100.0  # every rollout starts at this sim time; MuJoCo's own reset after a fault sets it to 0
 MAX_FINITE_QVEL = 1e3
+# columns of the proprioceptive blocks: lin vel, ang vel, gravity, commands, joint pos, joint vel
+OBS_SLICES = ((0, 3), (3, 6), (6, 9), (9, 12), (12, 24), (24, 36))
 
 
 def resolve_device(device: str) -> torch.device:
@@ -113,6 +115,7 @@ class LocomotionEnv(VecEnv):
             grid = cfg.terrain_grid
             self.column_codes = column_types(cfg.terrain, grid.num_cols)
         self.num_obs = 48 + len(self.scan_points)
+        self._obs_buffer = np.empty((self.num_envs, self.num_obs))
 
     def _allocate(self, n: int) -> None:
         d = self.cfg.physics.decimation
@@ -427,31 +430,44 @@ class LocomotionEnv(VecEnv):
 
     # ------------------------------------------------------------------------------------------ observations
     def _compute_observations(self, ids: np.ndarray | None = None, noise: bool = True) -> TensorDict:
+        clean = self._clean_observations(ids)
+        critic = torch.from_numpy(clean.astype(np.float32))
+        if noise and self.cfg.noise.enabled:
+            noisy = self.rng.uniform(-1.0, 1.0, size=clean.shape)
+            np.multiply(noisy, self.noise_vec, out=noisy)
+            policy = torch.from_numpy(np.add(noisy, clean, out=noisy).astype(np.float32))
+        else:
+            policy = critic
+        batch = critic.shape[0]
+        return TensorDict({"policy": policy, "critic": critic}, batch_size=[batch], device=self.device)
+
+    def _clean_observations(self, ids: np.ndarray | None) -> np.ndarray:
+        """Scaled, clipped observations (float64) written into a reused buffer (valid until the next call)."""
         sel = slice(None) if ids is None else ids
-        parts = [
+        n = self.num_envs if ids is None else len(ids)
+        buf = self._obs_buffer[:n]
+        for (lo, hi), value in zip(OBS_SLICES, self._proprio_parts(sel), strict=True):
+            buf[:, lo:hi] = value
+        np.multiply(buf[:, :36], self.obs_scale, out=buf[:, :36])
+        buf[:, 36:48] = self.actions[sel]
+        if len(self.scan_points):
+            heights = self.terrain.sample_heights(self.base_pos[sel, :2], self.yaw[sel], self.scan_points)
+            scan = buf[:, 48:]
+            np.subtract(self.base_pos[sel, 2:3] - 0.5, heights, out=scan)
+            np.multiply(np.clip(scan, -1.0, 1.0, out=scan), 5.0, out=scan)
+        clip = self.cfg.physics.clip_observations
+        return np.clip(buf, -clip, clip, out=buf)
+
+    def _proprio_parts(self, sel: slice | np.ndarray) -> tuple[np.ndarray, ...]:
+        """The unscaled proprioceptive blocks, in ``OBS_SLICES`` order."""
+        return (
             self.base_lin_vel[sel],
             self.base_ang_vel[sel],
             self.projected_gravity[sel],
             self.commands[sel, :3],
             self.dof_pos[sel] - self.default_dof_pos,
             self.dof_vel[sel],
-        ]
-        proprio = np.concatenate(parts, axis=1) * self.obs_scale
-        obs = [proprio, self.actions[sel]]
-        if len(self.scan_points):
-            heights = self.terrain.sample_heights(self.base_pos[sel, :2], self.yaw[sel], self.scan_points)
-            obs.append(np.clip(self.base_pos[sel, 2:3] - 0.5 - heights, -1.0, 1.0) * 5.0)
-        clean = np.concatenate(obs, axis=1)
-        clip = self.cfg.physics.clip_observations
-        np.clip(clean, -clip, clip, out=clean)
-        critic = torch.from_numpy(clean.astype(np.float32))
-        if noise and self.cfg.noise.enabled:
-            noisy = clean + self.rng.uniform(-1.0, 1.0, size=clean.shape) * self.noise_vec
-            policy = torch.from_numpy(noisy.astype(np.float32))
-        else:
-            policy = critic
-        batch = critic.shape[0]
-        return TensorDict({"policy": policy, "critic": critic}, batch_size=[batch], device=self.device)
+        )
 
     # ------------------------------------------------------------------------------------------ tools
     def fix_commands(self, vx: float, vy: float = 0.0, heading: float = 0.0) -> None:

@@ -138,6 +138,34 @@ class HFieldSpec:
         return f'<geom name="{name}" type="hfield" hfield="{hfield}" pos="{pos}"{tail}/>'
 
 
+class ScanWorkspace:
+    """Reused buffers for the height scan, grown on demand: a step allocates only its (N, P) result."""
+
+    def __init__(self) -> None:
+        self.capacity, self.points = 0, 0
+
+    def get(self, n: int, p: int) -> ScanBuffers:
+        """Views of ``n`` rows of (x, y, tmp, ix, iy) buffers for ``p`` points."""
+        if n > self.capacity or p != self.points:
+            self.capacity, self.points = max(n, self.capacity if p == self.points else 0), p
+            floats = np.empty((3, self.capacity, p))
+            ints = np.empty((2, self.capacity, p), dtype=np.intp)
+            self._buffers = (floats, ints)
+        floats, ints = self._buffers
+        return ScanBuffers(floats[0, :n], floats[1, :n], floats[2, :n], ints[0, :n], ints[1, :n])
+
+
+@dataclass(frozen=True)
+class ScanBuffers:
+    """One query's scratch arrays, each (N, P)."""
+
+    x: np.ndarray
+    y: np.ndarray
+    tmp: np.ndarray
+    ix: np.ndarray
+    iy: np.ndarray
+
+
 class Terrain:
     """A seeded terrain grid: heights, env origins, height queries and the MuJoCo heightfield."""
 
@@ -165,8 +193,9 @@ class Terrain:
                 z = float(tile[lo:hi, lo:hi].max()) * vs
                 self.origins[i, j] = ((i + 0.5) * cfg.tile_size, (j + 0.5) * cfg.tile_size, z)
 
-        self.heights = self.height_raw.astype(np.float32) * np.float32(vs)  # metres
-        self._flat = self.heights.ravel()
+        self._heights = self.height_raw.astype(np.float32) * np.float32(vs)  # metres
+        self._min3: np.ndarray | None = None  # flat min-of-three-neighbours field, built on first query
+        self._scan = ScanWorkspace()
 
     # ----------------------------------------------------------------------------------------- tiles
     def _make_tile(self, code: int, d: float, rng: np.random.Generator) -> np.ndarray:
@@ -207,25 +236,57 @@ class Terrain:
         xy = np.asarray(xy)
         return self._heights_xy(xy[..., 0], xy[..., 1])
 
+    @property
+    def heights(self) -> np.ndarray:
+        """Heights (m) per sample, ``(nx, ny)`` float32. Handing the array out may mean it is about to be
+        written (tests edit it), so this drops the cached neighbour minimum; it is rebuilt on the next query."""
+        self._min3 = None
+        return self._heights
+
+    def _min3_flat(self) -> np.ndarray:
+        """``min(h[px, py], h[px + 1, py], h[px, py + 1])`` at every sample, flattened (one gather per query
+        instead of three; the last row and column keep their own height and are never indexed)."""
+        if self._min3 is None:
+            h = self._heights
+            m = h.copy()
+            m[:-1, :-1] = np.minimum(np.minimum(h[:-1, :-1], h[1:, :-1]), h[:-1, 1:])
+            self._min3 = m.ravel()
+        return self._min3
+
     def _heights_xy(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         inv, b = 1.0 / self.cfg.horizontal_scale, self.cfg.border_size
-        nx, ny = self.height_raw.shape
+        nx, ny = self._heights.shape
         px = np.clip(np.floor((x + b) * inv), 0, nx - 2).astype(np.intp)
         py = np.clip(np.floor((y + b) * inv), 0, ny - 2).astype(np.intp)
-        idx = px * ny + py
-        f = self._flat
-        return np.minimum(np.minimum(f[idx], f[idx + ny]), f[idx + 1])
+        return np.take(self._min3_flat(), px * ny + py)
 
     def sample_heights(self, base_xy: np.ndarray, base_yaw: np.ndarray, points: np.ndarray) -> np.ndarray:
         """Heights (N, P) at base-frame ``points`` (P, 2) turned by ``base_yaw`` (N,) about ``base_xy`` (N,2).
 
-        Equivalent to Legged Gym's ``quat_apply_yaw(base_quat, points) + base_pos`` followed by ``height_at``.
+        Equivalent to Legged Gym's ``quat_apply_yaw(base_quat, points) + base_pos`` followed by ``height_at``,
+        with the same floating-point operations in the same order (so the same cells), in reused buffers.
         """
+        w = self._scan.get(len(base_yaw), len(points))
         c, s = np.cos(base_yaw)[:, None], np.sin(base_yaw)[:, None]
         px, py = points[None, :, 0], points[None, :, 1]
-        x = c * px - s * py + base_xy[:, 0:1]
-        y = s * px + c * py + base_xy[:, 1:2]
-        return self._heights_xy(x, y)
+        np.subtract(np.multiply(c, px, out=w.x), np.multiply(s, py, out=w.tmp), out=w.x)
+        np.add(w.x, base_xy[:, 0:1], out=w.x)
+        np.add(np.multiply(s, px, out=w.y), np.multiply(c, py, out=w.tmp), out=w.y)
+        np.add(w.y, base_xy[:, 1:2], out=w.y)
+        nx, ny = self._heights.shape
+        self._cell(w.x, nx, w.ix)
+        self._cell(w.y, ny, w.iy)
+        np.multiply(w.ix, ny, out=w.ix)
+        np.add(w.ix, w.iy, out=w.ix)
+        return np.take(self._min3_flat(), w.ix)
+
+    def _cell(self, coord: np.ndarray, size: int, out: np.ndarray) -> None:
+        """``clip(floor((coord + border) / hs), 0, size - 2)`` into ``out`` (int); ``coord`` is overwritten."""
+        np.add(coord, self.cfg.border_size, out=coord)
+        np.multiply(coord, 1.0 / self.cfg.horizontal_scale, out=coord)
+        np.floor(coord, out=coord)
+        np.clip(coord, 0, size - 2, out=coord)
+        out[...] = coord
 
     def env_origins(self, levels: np.ndarray, cols: np.ndarray) -> np.ndarray:
         """World origins (N, 3) of the tiles (``levels``, ``cols``)."""

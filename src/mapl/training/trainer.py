@@ -22,9 +22,14 @@ from rsl_rl.runners import OnPolicyRunner
 from tqdm import tqdm
 
 from mapl.errors import MaplError
+from mapl.scoring.train import torch_threads
 from mapl.sim.locomotion import LocomotionEnv
 from mapl.training import run_dir as rd
 from mapl.training.checkpoints import load_into_runner, save_checkpoint
+
+# Policy inference during collection is a few small matmuls (identical results on 1 or 2 threads); a second
+# torch thread would only compete with MuJoCo's rollout threads for the two cores.
+COLLECTION_THREADS = 1
 
 METRIC_FIELDS = (
     "iteration",
@@ -78,8 +83,16 @@ class IterationMetrics:
 class Trainer:
     """Owns one run: env, RSL-RL runner, run folder, metrics and checkpoints."""
 
-    def __init__(self, run_dir: Path, config: dict[str, Any], env: LocomotionEnv, resume: bool = False):
+    def __init__(
+        self,
+        run_dir: Path,
+        config: dict[str, Any],
+        env: LocomotionEnv,
+        resume: bool = False,
+        update_threads: int | None = None,
+    ):
         self.run_dir = Path(run_dir)
+        self.update_threads = update_threads or torch.get_num_threads()  # PPO update; collection uses 1
         self.config = config
         self.env = env
         self.train_cfg = config["train"]
@@ -100,6 +113,17 @@ class Trainer:
         self._learning = False
         self._faults_at_iter_start = env.fault_count
         env.step_hooks.append(self._on_step)
+        self._thread_the_update()
+
+    def _thread_the_update(self) -> None:
+        """Run RSL-RL's PPO update on ``update_threads`` torch threads (the rest of ``learn`` runs on one)."""
+        update = self.runner.alg.update
+
+        def update_on_threads() -> dict[str, float]:
+            with torch_threads(self.update_threads):
+                return update()
+
+        self.runner.alg.update = update_on_threads
 
     # ---------------------------------------------------------------------------------------- resume
     def _resume(self) -> None:
@@ -148,7 +172,7 @@ class Trainer:
         fresh = self._learn_start == 0
         self._learning = True
         try:
-            with log_path.open("a") as log, contextlib.redirect_stdout(log):
+            with log_path.open("a") as log, contextlib.redirect_stdout(log), torch_threads(COLLECTION_THREADS):
                 self.runner.learn(num_iterations, init_at_random_ep_len=fresh)
                 self._finish_iteration(self.runner.current_learning_iteration)
         finally:
