@@ -195,3 +195,25 @@ def test_human_labels_reach_the_scorer_data(tmp_path):
         store.add_human_label(pid, "velocity", 0, "tester")
         data = store.preference_data(["velocity", "stability"], query="momq")
     assert data.pair_ids.tolist() == [pid] and data.label[0, 0] == 0.0 and np.isnan(data.label[0, 1])
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--port", "70000"], "at most 65535"),
+        (["--host", "0.0.0.0"], "not a loopback address"),
+        (["--who", "<b>"], "--who"),
+        (["--store", "missing.sqlite"], "no label store"),
+    ],
+)
+def test_cli_refuses_bad_input_in_one_line(tmp_path, argv, message, capsys):
+    from mapl.cli import main
+
+    with LabelStore.open(tmp_path / "labels.sqlite"):
+        pass
+    argv = [a.replace("missing.sqlite", str(tmp_path / "missing.sqlite")) for a in argv]
+    try:
+        code = main(["ui", str(tmp_path), *argv])
+    except SystemExit as exc:  # argparse
+        code = exc.code
+    assert code == 2 and message in capsys.readouterr().err

@@ -6,6 +6,7 @@ import argparse
 import getpass
 from pathlib import Path
 
+from mapl.cli import non_negative_int
 from mapl.errors import ConfigError
 from mapl.prefs.store import RUN_STORE_FILE
 
@@ -24,10 +25,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("run", nargs="?", type=Path, help="run folder holding labels.sqlite")
     p.add_argument("--store", type=Path, help="a label store file (instead of RUN/labels.sqlite)")
     p.add_argument("--host", default="127.0.0.1", help="address to listen on")
-    p.add_argument("--port", type=int, default=8765, help="port (0: any free one)")
+    p.add_argument("--port", type=port_number, default=8765, help="port (0: any free one)")
     p.add_argument("--who", default=None, help="your name, kept with your labels (default: the login name)")
     p.add_argument("--allow-remote", action="store_true", help="allow a --host that is not a loopback address")
     p.set_defaults(func=run_ui)
+
+
+def port_number(text: str) -> int:
+    """argparse ``type=`` for a TCP port, 0 to 65535."""
+    port = non_negative_int(text)
+    if port > 65535:
+        raise argparse.ArgumentTypeError(f"a port is at most 65535, got {port}")
+    return port
 
 
 def run_ui(args: argparse.Namespace) -> int:

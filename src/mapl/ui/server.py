@@ -46,12 +46,25 @@ def is_loopback(host: str) -> bool:
         return False
 
 
+def _open_view(store_path: Path, run_dir: Path | None, who: str) -> RunView:
+    store = LabelStore.open(store_path)
+    try:
+        return RunView(store, run_dir, who)
+    except BaseException:
+        store.close()
+        raise
+
+
 class StoreThread:
     """Runs every call on one thread that owns the store (an SQLite connection belongs to its opening thread)."""
 
     def __init__(self, store_path: Path, run_dir: Path | None, who: str) -> None:
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="mapl-ui-store")
-        self.view: RunView = self._pool.submit(lambda: RunView(LabelStore.open(store_path), run_dir, who)).result()
+        try:
+            self.view: RunView = self._pool.submit(_open_view, store_path, run_dir, who).result()
+        except BaseException:
+            self._pool.shutdown()
+            raise
 
     def call(self, fn: Callable[[RunView], Any]) -> Any:
         return self._pool.submit(fn, self.view).result()
