@@ -217,3 +217,20 @@ def test_cli_refuses_bad_input_in_one_line(tmp_path, argv, message, capsys):
     except SystemExit as exc:  # argparse
         code = exc.code
     assert code == 2 and message in capsys.readouterr().err
+
+
+def test_allow_remote_on_every_address(tmp_path):
+    with LabelStore.open(tmp_path / "labels.sqlite") as store:
+        filled_store(store, 4, 2)
+    server = make_server(tmp_path / "labels.sqlite", tmp_path, host="0.0.0.0", port=0, allow_remote=True)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    try:
+        port = server.server_address[1]
+        assert request(server, "GET", "/api/summary", headers={"Host": f"robot-lab.local:{port}"})[0] == 200
+        ok = {"pair_id": 0, "objective": "velocity", "answer": 1}
+        cross = {"Host": f"robot-lab.local:{port}", "Origin": "http://evil.example"}
+        assert request(server, "POST", "/api/label", ok, cross)[0] == 403
+    finally:
+        server.shutdown()
+        server.server_close()
+        server.store.close()

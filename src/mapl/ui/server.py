@@ -77,10 +77,10 @@ class StoreThread:
 class UIServer(ThreadingHTTPServer):
     daemon_threads = True
 
-    def __init__(self, address: tuple[str, int], store: StoreThread, allowed_hosts: set[str]) -> None:
+    def __init__(self, address: tuple[str, int], store: StoreThread, allowed_hosts: set[str] | None) -> None:
         super().__init__(address, Handler)
         self.store = store
-        self.allowed_hosts = allowed_hosts
+        self.allowed_hosts = allowed_hosts  # None: any Host header (only when listening on every address)
 
     @property
     def url(self) -> str:
@@ -107,7 +107,16 @@ def make_server(
     bound = server.server_address[1]
     names = {host, *LOOPBACK_NAMES, "127.0.0.1", "[::1]"} if is_loopback(host) else {host}
     server.allowed_hosts = {f"{n}:{bound}" for n in names} | {f"[{host}]:{bound}"}
+    if _unspecified(host):  # 0.0.0.0 with --allow-remote: reached under names it cannot know
+        server.allowed_hosts = None
     return server
+
+
+def _unspecified(host: str) -> bool:
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_unspecified
+    except ValueError:
+        return False
 
 
 class Handler(BaseHTTPRequestHandler):
@@ -140,7 +149,8 @@ class Handler(BaseHTTPRequestHandler):
         self._json(status, {"error": message})
 
     def _host_ok(self) -> bool:
-        if self.headers.get("Host", "") not in self.server.allowed_hosts:
+        allowed = self.server.allowed_hosts
+        if allowed is not None and self.headers.get("Host", "") not in allowed:
             self._error(421, "unexpected Host header")
             return False
         return True
@@ -192,7 +202,7 @@ class Handler(BaseHTTPRequestHandler):
         if urlsplit(self.path).path != "/api/label":
             return self._error(404, "not found")
         origin = self.headers.get("Origin")
-        if origin is not None and urlsplit(origin).netloc not in self.server.allowed_hosts:
+        if origin is not None and urlsplit(origin).netloc != self.headers.get("Host"):
             return self._error(403, "cross-origin request")
         if self.headers.get("Content-Type", "").split(";")[0].strip() != "application/json":
             return self._error(415, "send application/json")
