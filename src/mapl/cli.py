@@ -14,6 +14,7 @@ SUBCOMMAND_MODULES = (
     "mapl.training.cli",
     "mapl.eval.cli",
     "mapl.prefs.cli",
+    "mapl.prefs.local_server",
     "mapl.eval.accuracy",
     "mapl.sweep.cli",
     "mapl.report.cli",

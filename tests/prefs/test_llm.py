@@ -37,7 +37,11 @@ def test_llm_labels_agree_with_the_rule_teacher(store, loopback):
     via_http = store.preference_data(names, model="loopback-model").label
     direct = store.preference_data(names, model="rule-teacher").label
     assert (via_http == direct).mean() > 0.95  # the prompt rounds values to 3 decimals
-    assert s.teacher["prompt_tokens"] > 0 and s.teacher["cost_usd"] > 0
+    assert s.teacher["prompt_tokens"] > 0 and "cost_usd" not in s.teacher  # a loopback server has no price
+    assert not any("cost" in line for line in s.lines())
+    priced_teacher = teacher(loopback, price_input=1.0, price_output=2.0, temperature=0.5)  # new cache key
+    priced = label(store, priced_teacher, pair_ids, votes=1, overwrite=True)
+    assert priced.teacher["cost_usd"] > 0 and any("cost: $" in line for line in priced.lines())
 
 
 def test_a_rerun_is_served_entirely_from_the_cache(store, loopback):

@@ -36,6 +36,16 @@ RULE_NOTE = (
 )
 
 
+class _DefaultsOnce(argparse.ArgumentDefaultsHelpFormatter):
+    """Adds "(default: ...)" once: not to help texts that say their default (the teacher options), nor "None"."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        if "default" in text or action.default in (None, False, [], argparse.SUPPRESS):
+            return text
+        return super()._get_help_string(action)
+
+
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "accuracy",
@@ -46,7 +56,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "smoothness parts for MOSQ and MOMQ. Any teacher: the offline rule teacher by default, an LLM with "
             "--llm-base-url. Replies are cached in OUT/labels.sqlite, so a rerun costs nothing."
         ),
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=_DefaultsOnce,
     )
     p.add_argument("--pairs", type=positive_int, default=100, help="trajectory pairs")
     p.add_argument("--seed", type=int, default=0, help="env, policy, noise and pairing seed")

@@ -16,11 +16,19 @@ from mapl.cli import non_negative_int, positive_int
 from mapl.errors import ConfigError, MaplError
 from mapl.files import check_output_file, read_text
 from mapl.prefs.buffer import RUN_TRAJECTORY_FILE, TrajectoryBuffer, sample_pairs
-from mapl.prefs.llm import LLMConfig
+from mapl.prefs.llm import (
+    DEFAULT_TEMPERATURE,
+    LOCAL_CONCURRENCY,
+    LOCAL_TIMEOUT,
+    REMOTE_CONCURRENCY,
+    REMOTE_TIMEOUT,
+    LLMConfig,
+)
 from mapl.prefs.objectives import DEFAULT_OBJECTIVES, builtin_names
 from mapl.prefs.prompts import STRATEGIES
 from mapl.prefs.rule_teacher import DEFAULT_SAMPLE_FLIP_RATE
 from mapl.prefs.store import LABEL_COLUMNS, RUN_STORE_FILE, LabelStore
+from mapl.prefs.structured import MODES
 from mapl.prefs.trajectory import DEFAULT_HORIZON, DEFAULT_STATES
 
 ENV_BASE_URL = "MAPL_LLM_BASE_URL"
@@ -195,24 +203,58 @@ def add_teacher_arguments(p) -> None:
     g = p.add_argument_group("LLM teacher (key from MAPL_LLM_API_KEY or OPENAI_API_KEY)")
     g.add_argument("--llm-base-url", default=os.environ.get(ENV_BASE_URL), help="OpenAI-compatible base URL")
     g.add_argument("--llm-model", default=os.environ.get(ENV_MODEL, D.model), help=f"model (default: {D.model})")
-    g.add_argument("--llm-timeout", type=float, default=D.timeout, help=f"seconds per request (default: {D.timeout:g})")
     g.add_argument(
-        "--llm-concurrency", type=int, default=D.concurrency, help=f"requests in flight (default: {D.concurrency})"
+        "--llm-timeout",
+        type=float,
+        help=f"seconds per request (default: {LOCAL_TIMEOUT:g} on a loopback URL, else {REMOTE_TIMEOUT:g})",
+    )
+    g.add_argument(
+        "--llm-concurrency",
+        type=positive_int,
+        help=f"requests in flight (default: {LOCAL_CONCURRENCY} on a loopback URL, else {REMOTE_CONCURRENCY})",
     )
     g.add_argument(
         "--llm-max-retries", type=int, default=D.max_retries, help=f"retries per request (default: {D.max_retries})"
     )
     g.add_argument("--llm-backoff", type=float, default=D.backoff_base, help="first retry delay in s, doubling")
-    g.add_argument("--llm-temperature", type=float, help="sampling temperature (default: the model's)")
-    g.add_argument("--llm-max-completion-tokens", type=int)
+    g.add_argument(
+        "--llm-temperature", type=float, help=f"sampling temperature, always sent (default: {DEFAULT_TEMPERATURE:g})"
+    )
+    g.add_argument(
+        "--llm-max-completion-tokens",
+        type=non_negative_int,
+        help="reply cap, sent as max_completion_tokens and max_tokens (default: sized to the answer on a "
+        "loopback URL, none elsewhere; 0: none)",
+    )
     g.add_argument("--llm-reasoning-effort", help="for reasoning models: minimal, low, medium, high")
+    g.add_argument(
+        "--llm-structured",
+        choices=MODES,
+        default=D.structured,
+        help="constrain replies to the answer's JSON: json_schema (OpenAI), response_format (llama.cpp "
+        "json_object + schema), grammar (GBNF), none; auto tries them in that order (default: auto)",
+    )
+    g.add_argument(
+        "--llm-extra-body",
+        type=_json_object,
+        metavar="JSON",
+        help='extra request fields; "$schema" / "$grammar" are replaced by the batch\'s answer schema / '
+        'grammar, e.g. \'{"guided_json": "$schema"}\'',
+    )
+    g.add_argument(
+        "--llm-context-window",
+        type=positive_int,
+        help="the model's context in tokens (default: learned from the server's first refusal)",
+    )
     g.add_argument("--max-requests", type=int, help="budget: HTTP requests in this run")
     g.add_argument("--max-tokens", type=int, help="budget: prompt + completion tokens in this run")
     g.add_argument(
-        "--price-input", type=float, default=D.price_input, help="USD per 1M prompt tokens (default: %(default)s)"
+        "--price-input",
+        type=float,
+        help="USD per 1M prompt tokens (default: gpt-5-mini's 0.25 on api.openai.com, else no cost shown)",
     )
     g.add_argument(
-        "--price-output", type=float, default=D.price_output, help="USD per 1M completion tokens (default: %(default)s)"
+        "--price-output", type=float, help="USD per 1M completion tokens (default: gpt-5-mini's 2.00 on api.openai.com)"
     )
     r = p.add_argument_group("rule teacher")
     r.add_argument("--rule-error-rate", action="append", default=[], metavar="NAME=RATE",
@@ -220,6 +262,16 @@ def add_teacher_arguments(p) -> None:
     r.add_argument("--rule-sample-flip-rate", type=float, default=DEFAULT_SAMPLE_FLIP_RATE,
                    help="independent per-sample mistakes (default: %(default)s)")  # fmt: skip
     r.add_argument("--rule-seed", type=int, default=0)
+
+
+def _json_object(text: str) -> dict:
+    try:
+        value = json.loads(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"not JSON: {exc}") from None
+    if not isinstance(value, dict):
+        raise argparse.ArgumentTypeError("must be a JSON object")
+    return value
 
 
 def port_number(text: str) -> int:
@@ -254,6 +306,9 @@ _LLM_FLAGS = {
     "llm_temperature": "temperature",
     "llm_max_completion_tokens": "max_completion_tokens",
     "llm_reasoning_effort": "reasoning_effort",
+    "llm_structured": "structured",
+    "llm_extra_body": "extra_body",
+    "llm_context_window": "context_window",
     "max_requests": "max_requests",
     "max_tokens": "max_tokens",
     "price_input": "price_input",

@@ -9,6 +9,12 @@ sample that got no reply at all (the transport gave up) writes nothing and is re
 later run asks just the missing samples. Requests run in a thread pool of the teacher's ``concurrency``; only
 this thread touches the store.
 
+Fitting the model's context: a request refused for its context length (``context_length``) splits its batch in
+halves, each a new job (the same halves on every run, so a rerun finds their replies in the cache); a single pair
+that does not fit fails with the server's reason. A re-ask that would not fit the teacher's known
+``context_window`` is not sent, and a re-ask that gets no answer keeps the sample's best answer so far: neither
+throws away the batch's other answers.
+
 The direct path, for a teacher that computes its answers (``DirectTeacher``: the rule teacher): batches of up
 to ``DIRECT_BATCH`` pairs, K calls of ``teacher.answers`` each, and the same vote and label rows; no prompt is
 rendered and nothing goes to the reply cache (asking again is free and gives the same answers). A label's
@@ -29,14 +35,19 @@ import numpy as np
 from tqdm import tqdm
 
 from mapl.prefs.parsing import MISSING, RECOVERED_KINDS, TOO_LARGE, ParseResult, parse_reply
-from mapl.prefs.prompts import PairBatch, Prompt, Query, reask, render
+from mapl.prefs.prompts import MAX_ECHO_CHARS, PairBatch, Prompt, Query, reask, render
 from mapl.prefs.store import LabelRows, LabelStore
+from mapl.prefs.structured import answer_for, reply_token_budget
 from mapl.prefs.teacher import FatalTeacherError, Reply, Request, Teacher, TeacherError, computes_answers
 from mapl.prefs.votes import Votes, vote
 
 log = logging.getLogger("mapl.prefs")
 UNREADABLE = "unreadable_reply"  # the parser failed on it: marked in the store and never read again
 DIRECT_BATCH = 10_000  # pairs per call of a teacher that computes its answers: no prompt to keep short
+CONTEXT_LENGTH = "context_length"  # the TeacherError kind of a prompt the model's context cannot hold
+REASK_TOKENS = 80  # the follow-up message of a re-ask, in tokens (it is about 200 characters)
+CHARS_PER_TOKEN = 1.5  # a low bound (prompts measured 1.5-3.7 with SmolLM2), for replies without token counts
+DETAIL_CHARS = 300
 
 
 @dataclass(frozen=True)
@@ -59,6 +70,9 @@ class LabelSummary:
     requests: int = 0  # teacher calls answered in this call (re-asks included, HTTP retries not)
     cache_hits: int = 0  # replies served from the store instead
     reasks: int = 0
+    reasks_skipped: int = 0  # not sent: the conversation would not fit the context window
+    reask_failures: Counter = field(default_factory=Counter)  # re-asks that got no answer (best answer kept)
+    splits: int = 0  # batches halved because the prompt did not fit the context window
     labels_written: int = 0
     pairs_without_label: int = 0  # (pair, objective) with no usable vote, failed batches included
     reply_issues: Counter = field(default_factory=Counter)
@@ -69,8 +83,22 @@ class LabelSummary:
 
     def as_dict(self) -> dict:
         out = dict(self.__dict__)
-        out["reply_issues"], out["transport_failures"] = dict(self.reply_issues), dict(self.transport_failures)
+        for name in ("reply_issues", "transport_failures", "reask_failures"):
+            out[name] = dict(out[name])
         return out
+
+    def _token_line(self) -> str:
+        t = self.teacher
+        pt, ct = int(t.get("prompt_tokens", 0)), int(t.get("completion_tokens", 0))
+        line = f"tokens: {pt} in, {ct} out"
+        if self.seconds > 0 and pt + ct:
+            line += f" ({(pt + ct) / self.seconds:.0f} tokens/s"
+            if self.labels_written:
+                line += f", {self.seconds / self.labels_written:.2f} s per pair-objective label"
+            line += ")"
+        if "cost_usd" in t:
+            line += f"; cost: ${t['cost_usd']:.4f}"
+        return line
 
     def lines(self) -> list[str]:
         t = self.teacher
@@ -83,13 +111,20 @@ class LabelSummary:
             ),
             f"labels written: {self.labels_written}; pair-objectives left without a label: {self.pairs_without_label}",
         ]
-        if "cost_usd" in t:
-            out.append(
-                f"tokens: {int(t.get('prompt_tokens', 0))} in, {int(t.get('completion_tokens', 0))} out; "
-                f"cost: ${t['cost_usd']:.4f}"
-            )
+        if "prompt_tokens" in t:
+            out.append(self._token_line())
+        if self.splits or self.reasks_skipped:
+            out.append(f"context window: {self.splits} batches split in halves, {self.reasks_skipped} re-asks not sent")
+        refused = [k[len("structured_refused_") :] for k, v in t.items() if k.startswith("structured_refused_") and v]
+        if refused:
+            out.append(f"structured answers refused by the server (fell back): {', '.join(sorted(refused))}")
         errors = {k[6:]: int(v) for k, v in t.items() if k.startswith("error_") and v}
-        for title, counter in (("reply issues", self.reply_issues), ("gave up", self.transport_failures)):
+        counters = (
+            ("reply issues", self.reply_issues),
+            ("re-asks without an answer (best answer kept)", self.reask_failures),
+            ("gave up", self.transport_failures),
+        )
+        for title, counter in counters:
             if counter:
                 out.append(f"{title}: " + ", ".join(f"{k} {v}" for k, v in sorted(counter.items())))
         if errors:
@@ -112,6 +147,7 @@ class _Job:
     model: str
     slots: list[_Slot] = field(default_factory=list)
     closed: bool = False
+    split: bool = False  # replaced by two jobs of half the pairs each
 
     @property
     def finished(self) -> bool:
@@ -127,6 +163,7 @@ class _Slot:
     best: ParseResult | None = None
     state: str = "open"  # open -> answered | failed | aborted
     error: str = ""
+    detail: str = ""  # why it failed, for the store's failures row
 
 
 class Labeler:
@@ -191,13 +228,37 @@ class Labeler:
     def _jobs(self, chunks: list[np.ndarray]) -> Iterator[_Job]:
         for query in self.queries:
             for chunk in chunks:
-                if not self._pending(query, chunk):
-                    continue
-                batch = self.store.pair_batch(chunk)
-                prompt = render(query, batch)
-                job = _Job(query, batch, prompt, self.teacher.cache_model(query))
-                job.slots = [_Slot(job, k, prompt) for k in range(self.settings.votes)]
-                yield job
+                if self._pending(query, chunk):
+                    yield self._job(query, chunk)
+
+    def _job(self, query: Query, chunk: np.ndarray) -> _Job:
+        batch = self.store.pair_batch(chunk)
+        prompt = render(query, batch)
+        job = _Job(query, batch, prompt, self.teacher.cache_model(query))
+        job.slots = [_Slot(job, k, prompt) for k in range(self.settings.votes)]
+        return job
+
+    def _split(self, job: _Job, ready: deque[_Slot]) -> None:
+        """Replace a job whose prompt does not fit the context by two jobs of half its pairs, asked first."""
+        s = self._summary
+        job.split = job.closed = True
+        for slot in job.slots:
+            if slot.state == "open":
+                slot.state = "aborted"
+        for slot in [x for x in ready if x.job is job]:
+            ready.remove(slot)
+        s.splits += 1
+        s.batches += 1
+        self._bar.total = s.batches
+        ids = job.batch.pair_ids
+        log.info("%s: %d pairs do not fit the context window, asking %d and %d", job.query.name, len(ids),
+                 len(ids) // 2, len(ids) - len(ids) // 2)  # fmt: skip
+        for part in reversed((ids[: len(ids) // 2], ids[len(ids) // 2 :])):
+            if not self._pending(job.query, part):
+                continue
+            half = self._job(job.query, part)
+            ready.extendleft(reversed([slot for slot in half.slots if self._from_cache(slot)]))
+            self._maybe_finish(half)
 
     def _loop(self, jobs: Iterator[_Job]) -> None:
         ready: deque[_Slot] = deque()
@@ -257,12 +318,24 @@ class Labeler:
     def _outcome(self, slot: _Slot, result: Reply | TeacherError, ready: deque[_Slot]) -> None:
         s = self._summary
         if isinstance(result, TeacherError):
-            slot.error = result.kind
+            if slot.job.split:
+                return  # its pairs are being asked in halves
+            if slot.attempt > 0 and not isinstance(result, FatalTeacherError):
+                s.reask_failures[result.kind] += 1  # the sample keeps the best answer it got
+                log.warning("re-ask failed (%s), keeping the best answer: %s", result.kind, result)
+                self._close(slot, "answered")
+                return
+            if result.kind == CONTEXT_LENGTH and len(slot.job.batch) > 1:
+                self._split(slot.job, ready)
+                return
+            slot.error, slot.detail = result.kind, " ".join(str(result).split())[:DETAIL_CHARS]
             self._close(slot, self._unanswered(result))
             return
         s.requests += 1
         self.store.put_reply(slot.job.model, slot.prompt.hash, slot.sample, result)
-        if not self._consume(slot, result.text) and self._from_cache(slot):
+        if slot.job.split:
+            return  # answered after its batch was split: cached, not used
+        if not self._consume(slot, result) and self._from_cache(slot):
             ready.appendleft(slot)  # finish started jobs first
 
     def _from_cache(self, slot: _Slot) -> bool:
@@ -272,13 +345,13 @@ class Labeler:
             if cached is None:
                 return True
             self._summary.cache_hits += 1
-            self._consume(slot, cached.text)
+            self._consume(slot, cached)
         return False
 
-    def _consume(self, slot: _Slot, text: str) -> bool:
+    def _consume(self, slot: _Slot, reply: Reply) -> bool:
         """Parse a reply into the slot; True when the slot is settled, else its prompt is now a re-ask."""
         query, n = slot.job.query, len(slot.job.batch)
-        result = self._read(slot, text)
+        result = self._read(slot, reply.text)
         for issue in result.issues:
             self._summary.reply_issues[issue] += 1
         if slot.best is None or result.found > slot.best.found:
@@ -286,12 +359,30 @@ class Labeler:
         if result.complete or slot.attempt >= self.settings.max_reasks:
             self._close(slot, "answered")
             return True
+        if not self._reask_fits(slot, reply):
+            self._summary.reasks_skipped += 1
+            log.info("not re-asking for %s: the conversation would not fit the context window", query.name)
+            self._close(slot, "answered")
+            return True
         bad = [i for i in result.issues if i not in RECOVERED_KINDS]
         log.info("re-asking (%s) for %s", ", ".join(bad) or "incomplete", query.name)
         slot.attempt += 1
         self._summary.reasks += 1
-        slot.prompt = reask(slot.prompt, text, result.reason, query, n)
+        slot.prompt = reask(slot.prompt, reply.text, result.reason, query, n)
         return False
+
+    def _reask_fits(self, slot: _Slot, reply: Reply) -> bool:
+        """Whether the re-ask after ``reply`` (prompt, quoted reply, follow-up, answer) fits the known context."""
+        window = getattr(self.teacher, "context_window", None)
+        if not window:
+            return True  # unknown: the server's refusal, if any, keeps the best answer
+        query = slot.job.query
+        prompt = reply.prompt_tokens or sum(len(m["content"]) for m in slot.prompt.messages) / CHARS_PER_TOKEN
+        echo = min(len(reply.text), MAX_ECHO_CHARS) / CHARS_PER_TOKEN
+        if reply.completion_tokens:
+            echo = min(echo, reply.completion_tokens)
+        answer = reply_token_budget(answer_for(query.strategy, query.outputs, len(slot.job.batch)))
+        return prompt + echo + REASK_TOKENS + answer <= window
 
     def _read(self, slot: _Slot, text: str) -> ParseResult:
         """The reply's answers; one that cannot be read is marked so, and no later run reads it again."""
@@ -328,19 +419,21 @@ class Labeler:
         self._bar.update()
         if "failed" in states:
             kinds = ",".join(sorted({slot.error for slot in job.slots if slot.error}))
-            self._fail(job.query, job.batch, job.prompt.hash, kinds)
+            detail = "; ".join(dict.fromkeys(slot.detail for slot in job.slots if slot.detail))
+            self._fail(job.query, job.batch, job.prompt.hash, kinds, detail[:DETAIL_CHARS])
             return
         answers = np.stack([slot.best.values for slot in job.slots], axis=0)  # (K, outputs, n)
-        self._write(job.query, job.batch, job.prompt.hash, answers)
+        issues = sorted({issue for slot in job.slots for issue in slot.best.issues})
+        self._write(job.query, job.batch, job.prompt.hash, answers, "reply issues: " + ", ".join(issues))
 
-    def _fail(self, query: Query, batch: PairBatch, prompt_hash: str, kinds: str) -> None:
-        """A batch with a sample that got no answer: no labels, a failure row, counted."""
+    def _fail(self, query: Query, batch: PairBatch, prompt_hash: str, kinds: str, detail: str = "") -> None:
+        """A batch with a sample that got no answer: no labels, a failure row (with the reason), counted."""
         s = self._summary
         s.batches_failed += 1
         s.pairs_without_label += len(batch) * len(query.outputs)
-        self.store.record_failure(self._run_id, query.name, prompt_hash, batch.pair_ids, kinds)
+        self.store.record_failure(self._run_id, query.name, prompt_hash, batch.pair_ids, kinds, detail)
 
-    def _write(self, query: Query, batch: PairBatch, prompt_hash: str, answers: np.ndarray) -> None:
+    def _write(self, query: Query, batch: PairBatch, prompt_hash: str, answers: np.ndarray, detail: str = "") -> None:
         """Vote the K samples' answers (K, outputs, n) and store the labels of one batch."""
         s = self._summary
         rows = [self._rows(query, batch, prompt_hash, j, vote(answers[:, j])) for j in range(len(query.outputs))]
@@ -349,7 +442,7 @@ class Labeler:
         s.pairs_without_label += int(unvoted.sum())
         if unvoted.any():
             pairs = batch.pair_ids[unvoted.any(axis=0)]
-            self.store.record_failure(self._run_id, query.name, prompt_hash, pairs, "no_valid_answer")
+            self.store.record_failure(self._run_id, query.name, prompt_hash, pairs, "no_valid_answer", detail)
         if unvoted.all():
             s.batches_failed += 1
         else:
@@ -393,7 +486,7 @@ class Labeler:
             if isinstance(got, TeacherError):
                 if self._unanswered(got) == "failed":
                     self._bar.update()
-                    self._fail(query, batch, prompt_hash, got.kind)
+                    self._fail(query, batch, prompt_hash, got.kind, str(got)[:DETAIL_CHARS])
                 return  # the other samples would not make a label: nothing is cached to reuse
             self._summary.requests += 1
             samples.append(got)

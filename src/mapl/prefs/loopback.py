@@ -11,6 +11,10 @@ without a response), ``fence``, ``prose``, ``trailing_comma``, ``truncate``, ``s
 ``code_reply`` is the answer to requests without a pairs data block (the LLM Reward method's request for
 reward code). ``say(text, ...)`` queues literal reply texts (for example reward code for the LLM Reward method): each of
 the next requests is answered with the next one, and the last one is repeated once the queue is empty.
+
+To stand in for a small local server: ``refuse=("json_schema",)`` answers a request with that ``response_format``
+type with HTTP 500 (as llama-cpp-python's server does), and ``context_tokens=N`` refuses a prompt of more than N
+tokens (4 characters each) with llama-cpp-python's 400. ``received`` holds every request body, in order.
 """
 
 from __future__ import annotations
@@ -77,12 +81,21 @@ class LoopbackLLM:
     """Start with ``with LoopbackLLM() as server:``; point a client at ``server.base_url``."""
 
     def __init__(
-        self, teacher: RuleTeacher | None = None, delay: float = 0.0, code_reply: str | None = None, port: int = 0
+        self,
+        teacher: RuleTeacher | None = None,
+        delay: float = 0.0,
+        code_reply: str | None = None,
+        port: int = 0,
+        refuse: tuple[str, ...] = (),
+        context_tokens: int | None = None,
     ) -> None:
         self.teacher = teacher or RuleTeacher(error_rates={"all": 0.0}, sample_flip_rate=0.0)
         self.code_reply = code_reply
         self.port = port
         self.delay = delay  # seconds before every answer
+        self.refuse = tuple(refuse)  # response_format types answered with a 500
+        self.context_tokens = context_tokens
+        self.received: list[dict] = []
         self.counts: Counter[str] = Counter()
         self.answered: Counter[str] = Counter()  # X-Mapl-Request key -> 200 responses written
         self._script: deque[str] = deque()
@@ -190,11 +203,35 @@ class _Handler(BaseHTTPRequestHandler):
     def _error(self, status: int, message: str, headers: dict[str, str] | None = None) -> None:
         self._send(status, {"error": {"message": message, "type": "loopback", "code": status}}, headers)
 
+    def _refused(self, body: dict) -> bool:
+        """Answer as a small local server does: 500 for a refused response_format, 400 for a long prompt."""
+        server = self.owner
+        kind = (body.get("response_format") or {}).get("type")
+        if kind in server.refuse:
+            server._count(f"refused_{kind}")
+            self._error(500, f"loopback refuses response_format {kind}")
+            return True
+        tokens = sum(len(m.get("content") or "") for m in body.get("messages", [])) // 4
+        if server.context_tokens is not None and tokens > server.context_tokens:
+            server._count("context_length")
+            message = (
+                f"This model's maximum context length is {server.context_tokens} tokens. However, you requested "
+                f"{tokens} tokens ({tokens} in the messages, None in the completion). Please reduce the length of "
+                "the messages or completion."
+            )
+            self._error(400, message)
+            return True
+        return False
+
     def do_POST(self) -> None:
         server = self.owner
         body = json.loads(self.rfile.read(int(self.headers.get("Content-Length", 0))) or b"{}")
         if not self.path.rstrip("/").endswith("/chat/completions"):
             self._error(404, f"no route {self.path}")
+            return
+        with server._lock:
+            server.received.append(body)
+        if self._refused(body):
             return
         behaviour = server._next()
         name, _, arg = behaviour.partition(":")
