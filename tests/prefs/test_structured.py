@@ -161,3 +161,9 @@ def test_mosq_is_constrained_to_an_object_of_arrays(store):
         s = label(store, teacher(server), pair_ids, queries=MOSQ)
         fmt = server.received[-1]["response_format"]
     assert s.labels_written == 9 and fmt["schema"]["required"] == ["velocity", "stability", "smoothness"]
+
+
+def test_a_teacher_may_ask_for_fewer_pairs_per_request(store, loopback):
+    pair_ids = filled_store(store, n_pairs=20)
+    s = label(store, teacher(loopback, max_pairs=5), pair_ids, batch_size=20)
+    assert s.batches == 4 and s.labels_written == 20 and loopback.counts["requests"] == 4

@@ -246,6 +246,11 @@ def add_teacher_arguments(p) -> None:
         type=positive_int,
         help="the model's context in tokens (default: learned from the server's first refusal)",
     )
+    g.add_argument(
+        "--llm-max-pairs",
+        type=positive_int,
+        help="most pairs per request, below --batch-size (default: none; on a CPU llama.cpp server 2 is fastest)",
+    )
     g.add_argument("--max-requests", type=int, help="budget: HTTP requests in this run")
     g.add_argument("--max-tokens", type=int, help="budget: prompt + completion tokens in this run")
     g.add_argument(
@@ -309,6 +314,7 @@ _LLM_FLAGS = {
     "llm_structured": "structured",
     "llm_extra_body": "extra_body",
     "llm_context_window": "context_window",
+    "llm_max_pairs": "max_pairs",
     "max_requests": "max_requests",
     "max_tokens": "max_tokens",
     "price_input": "price_input",

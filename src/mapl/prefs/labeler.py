@@ -191,11 +191,12 @@ class Labeler:
         pair_ids = np.asarray(pair_ids, np.int64)
         direct = computes_answers(self.teacher)
         size = DIRECT_BATCH if direct else self.settings.batch_size
+        size = min(size, getattr(self.teacher, "max_pairs", None) or size)  # a teacher may want fewer per request
         chunks = [pair_ids[i : i + size] for i in range(0, len(pair_ids), size)]
         s.batches = len(chunks) * len(self.queries)
         settings = {**self.settings.__dict__, "queries": [q.name for q in self.queries], "pairs": len(pair_ids)}
         settings |= getattr(self.teacher, "settings", lambda: {"teacher": self.teacher.name})()
-        settings["answers"] = f"direct, {size} pairs per call" if direct else "text"
+        settings["answers"] = f"direct, {size} pairs per call" if direct else f"text, {size} pairs per request"
         self._run_id = self.store.start_run(settings)
         usage_before = self.teacher.usage()
         bar = tqdm(total=s.batches, unit="batch", disable=not self.settings.progress, dynamic_ncols=True)

@@ -93,6 +93,7 @@ class LLMConfig:
     structured: str = "auto"  # one of structured.MODES
     extra_body: dict | None = None  # sent with every request ("$schema" / "$grammar" filled in per batch)
     context_window: int | None = None  # tokens; None: learned from the server's first context-length refusal
+    max_pairs: int | None = None  # most pairs per request, below the labeler's batch size (CPU servers: few)
 
     def __post_init__(self) -> None:
         if self.structured not in MODES:
@@ -206,6 +207,7 @@ class LLMTeacher:
     temperature = property(lambda self: self.config.sampling_temperature)
     concurrency = property(lambda self: self.config.in_flight)
     context_window = property(lambda self: self._context)  # tokens, when known
+    max_pairs = property(lambda self: self.config.max_pairs)
 
     @property
     def structured_mode(self) -> str:
