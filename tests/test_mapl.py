@@ -108,3 +108,44 @@ def test_kill_minus_nine_then_resume_relabels_nothing(tmp_path):
         rows = store.labels()
     keys = [(r["pair_id"], r["objective"]) for r in rows]
     assert len(keys) == len(set(keys))
+
+
+def test_a_new_run_starts_from_another_runs_labels_a_persons_first(tmp_path):
+    """--initial-labels: round 0 is the other store's labelled pairs, a person's label wins, ids never clash."""
+    first, second = tmp_path / "first", tmp_path / "second"
+    assert main(["train", "--iterations", "1", "--out", str(first), *TINY]) == 0
+    with LabelStore.open(first / "labels.sqlite") as store:
+        teacher = {r["pair_id"]: r["label"] for r in store.labels("velocity")}
+        overruled = sorted(teacher)[:5]
+        for pid in overruled:  # the opposite of the rule teacher's answer ("equal" becomes "first")
+            store.add_human_label(pid, "velocity", 1 if teacher[pid] == 0.0 else 0, "tester")
+        source_labels = len(store.labels())
+        source_trajectories = store.trajectory_ids()
+
+    assert main(["train", "--iterations", "3", "--out", str(second), *TINY,
+                 "--initial-labels", str(first / "labels.sqlite")]) == 0  # fmt: skip
+    with LabelStore.open(second / "labels.sqlite") as store:
+        imported, _, _ = store.pairs(round=0)
+        assert len(imported) == len(teacher)
+        rows = [r for r in store.labels() if r["pair_id"] in set(imported.tolist())]
+        assert len(rows) == source_labels and {r["model"] for r in rows if r["teacher"] == "human"} == {"human:tester"}
+        data = store.preference_data(["velocity", "stability", "smoothness"], query="momq")
+        humans = {r["pair_id"]: r["label"] for r in rows if r["teacher"] == "human"}
+        got = dict(zip(data.pair_ids.tolist(), data.label[:, 0].tolist(), strict=True))
+        assert all(got[p] == y for p, y in humans.items())  # the person's answer, not the teacher's
+        _, a, b = store.pairs(round=1)  # this run's own trajectories, numbered after the imported ones
+        assert min(a.min(), b.min()) > source_trajectories.max()
+        assert store.joint_states(int(a[0])) is not None
+    state = json.loads((second / "mapl_state.json").read_text())
+    assert state["round"] == 1 and state["round_done"]
+
+    assert main(["train", "--resume", "--iterations", "1", "--out", str(second), "--no-progress"]) == 0
+    with LabelStore.open(second / "labels.sqlite") as store:
+        assert len(store.pairs(round=0)[0]) == len(teacher)  # nothing imported twice
+
+
+def test_initial_labels_that_do_not_exist_are_refused_before_any_work(tmp_path, capsys):
+    code = main(["train", "--iterations", "1", "--out", str(tmp_path / "r"), *TINY,
+                 "--initial-labels", str(tmp_path / "missing.sqlite")])  # fmt: skip
+    assert code != 0 and "--initial-labels" in capsys.readouterr().err
+    assert not (tmp_path / "r").exists()

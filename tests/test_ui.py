@@ -31,7 +31,7 @@ def make_run(run_dir: Path, pairs: int = 6) -> dict:
     reply (the first pair's velocity reply, sample 0, with markup around a valid answer)."""
     objectives = load_objectives(["velocity", "stability", "smoothness"])
     with LabelStore.open(run_dir / "labels.sqlite") as store, LoopbackLLM() as server:
-        pair_ids = filled_store(store, n_traj=2 * pairs, n_pairs=pairs)
+        pair_ids = filled_store(store, n_traj=2 * pairs, n_pairs=pairs, qpos=True)
         config = LLMConfig(model="loopback-model", base_url=server.base_url, timeout=5.0, concurrency=2)
         llm = LLMTeacher(config, api_key="test-key")
         settings = LabelSettings(votes=3, batch_size=3, progress=False)

@@ -22,6 +22,11 @@ CHROMIUM = Path("/usr/bin/chromium")
 ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
         "--disable-component-update", "--no-first-run"]  # fmt: skip
 
+CLIPS_PLAYING = (
+    "() => { const v = [...document.querySelectorAll('#clips video')];"
+    " return v.length === 2 && v.every(x => x.readyState >= 2 && x.videoWidth === 320 && x.currentTime > 0); }"
+)
+
 if not CHROMIUM.exists():
     pytest.skip(f"{CHROMIUM} is missing (apt-get install chromium)", allow_module_level=True)
 sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed (pip install playwright)")
@@ -68,6 +73,9 @@ def test_label_a_pair_with_the_keyboard(ui):
             assert page.locator("#prompts script, #prompts img").count() == 0
             assert page.evaluate("typeof window.pwned") == "undefined"
             assert page.locator("#plots svg").count() == 6
+            # both clips decode and play in the browser (rendered by the server from the stored joint states)
+            page.wait_for_function(CLIPS_PLAYING, timeout=60_000)
+            assert page.locator("#clips .clip-error").count() == 0
 
             page.locator("#f-search").blur()
             # typed at once: keys wait for the label before them, so each goes to its own objective
@@ -78,6 +86,7 @@ def test_label_a_pair_with_the_keyboard(ui):
             if os.environ.get("MAPL_UI_SCREENSHOT"):
                 page.locator("#pair-list li").first.click()
                 page.wait_for_selector("#objective-steps span.done")
+                page.wait_for_function(CLIPS_PLAYING, timeout=60_000)
                 page.screenshot(path=os.environ["MAPL_UI_SCREENSHOT"])
 
             page.locator("#tab-agreement").click()

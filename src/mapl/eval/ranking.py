@@ -189,9 +189,9 @@ class ExpertWindows:
         self._t += 1
         self.recorder.add(env.state_record)
 
-    def extend(self, features, meta, horizon: int, steps=None) -> np.ndarray:
+    def extend(self, features, meta, horizon: int, steps=None, qpos=None) -> np.ndarray:
         """The recorder's sink: stores the trajectories and takes their term sums."""
-        ids = self.buffer.extend(features, meta, horizon, steps)
+        ids = self.buffer.extend(features, meta, horizon, steps, qpos)
         self._ids.append(ids)
         self._sums.append(self._ring[meta["env"]].sum(axis=1))
         return ids

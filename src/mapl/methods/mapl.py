@@ -59,6 +59,7 @@ class MaplConfig:
     buffer_size: int = 1000  # B
     initial_trajectories: int = 1000  # L
     initial_pairs: int = 500
+    initial_labels: str | None = None  # a label store whose labelled pairs are the initial round (docs/ui.md)
     update_every: int = 100  # T_P, in PPO iterations
     pairs_per_update: int = 500
     max_training_pairs: int = 1000  # the scorer trains on the newest labelled pairs
@@ -137,11 +138,17 @@ class MaplLoop:
     def start(self) -> None:
         """Before PPO: the initial round for a new run, or finishing an interrupted round after --resume."""
         if self.scorer is None and self.state["round"] < 0:
-            self._collect_initial()
-            self.run_round(initial=True)
+            if self.cfg.initial_labels:
+                self.import_round()
+            else:
+                self._collect_initial()
+                self.run_round(initial=True)
         elif not self.state["round_done"]:
             print(f"resuming interrupted scorer round {self.state['round']}")
-            self.run_round(initial=self.state["round"] == 0, redo=True)
+            if self.state["round"] == 0 and self.cfg.initial_labels:
+                self.import_round()
+            else:
+                self.run_round(initial=self.state["round"] == 0, redo=True)
         if self.scorer is None:
             raise MaplError(f"{self.run_dir} has no trained scorer to resume from")
         self._install_reward()
@@ -201,6 +208,32 @@ class MaplLoop:
         self._log_round(iteration, summary)
         return self.last_round
 
+    def import_round(self) -> dict[str, Any]:
+        """Round 0 from another store's labelled pairs (people's labels among them): no rollout, no teacher.
+
+        The pairs, their trajectories and every label for this run's objectives are copied into the run's store
+        (once: a resumed round finds them there); this run's own trajectories are numbered after them.
+        """
+        path = Path(str(self.cfg.initial_labels))
+        if not path.is_file():
+            raise ConfigError(f"--initial-labels {path}: no label store there")
+        self.state = {"round": 0, "round_done": False, "iteration": -1, "last_update_iteration": -1}
+        self._save_state()
+        pair_ids, _, _ = self.store.pairs(round=0)
+        if not len(pair_ids):
+            with LabelStore.open(path) as source:
+                pair_ids = self.store.import_labelled(source, self.label_names, round=0)
+        stored = self.store.trajectory_ids()
+        self.buffer.next_id = max(self.buffer.next_id, int(stored.max()) + 1 if len(stored) else 0)
+        self.buffer.save(self.run_dir / BUFFER_FILE)
+        print(f"initial round: {len(pair_ids)} labelled pairs from {path}")
+        result = self._train(self._training_pairs())
+        self.state.update(round_done=True)
+        self._save_state()
+        self.last_round = {"round": 0, "pairs": int(len(pair_ids)), "imported_from": str(path), **result}
+        self._log_round(-1, None)
+        return self.last_round
+
     def _sample_pairs(self, n: int) -> np.ndarray:
         """(n, 2) trajectory ids. "matched": each anchor's partner is one of its nearest neighbours in mean
         command, so a preference reflects the robot's behaviour rather than the (uncontrollable) command: with
@@ -236,7 +269,9 @@ class MaplLoop:
             scorer = copy.deepcopy(self.scorer)
         train_cfg = ScorerTrainConfig(**{"seed": int(self.state["round"]), **self.cfg.scorer_train})
         result = train_scorer(scorer, data, train_cfg, progress=self.progress)
-        reference = stack_features(self.buffer.all().features).reshape(-1, STATE_DIM)
+        # the head scale is set on the states the policy visits; an imported round has only its pairs' states
+        states = stack_features(self.buffer.all().features) if len(self.buffer) else data.states
+        reference = states.reshape(-1, STATE_DIM)
         scorer.normalise_heads(torch.as_tensor(reference))
         self.scorer = scorer
         path = self.run_dir / SCORER_FILE

@@ -11,10 +11,12 @@ import numpy as np
 
 from mapl.errors import ConfigError
 from mapl.prefs.trajectory import META_FIELDS, TrajectoryBatch
+from mapl.sim.state_record import REPLAY_FIELDS
 
 FILE_FORMAT = "mapl-trajectories"
 FILE_VERSION = 1
 RUN_TRAJECTORY_FILE = "trajectories.npz"  # a run folder's buffer file
+QPOS_WIDTH = REPLAY_FIELDS["qpos"][0][0]
 
 
 def sample_pairs(ids: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
@@ -40,6 +42,7 @@ class TrajectoryBuffer:
         self._features: dict[str, np.ndarray] = {}
         self._meta: dict[str, np.ndarray] = {}
         self._steps: dict[str, np.ndarray] | None = None
+        self._qpos: np.ndarray | None = None
 
     def __len__(self) -> int:
         return self.size
@@ -49,7 +52,7 @@ class TrajectoryBuffer:
         """Ids held, oldest first."""
         return np.arange(self.next_id - self.size, self.next_id, dtype=np.int64)
 
-    def _allocate(self, features, meta, horizon, steps) -> None:
+    def _allocate(self, features, meta, horizon, steps, qpos) -> None:
         def alloc(arrays):
             return {k: np.zeros((self.capacity, *v.shape[1:]), v.dtype) for k, v in arrays.items()}
 
@@ -57,12 +60,14 @@ class TrajectoryBuffer:
         self._features = alloc(features)
         self._meta = {k: np.zeros(self.capacity, dtype) for k, dtype in META_FIELDS.items()}
         self._steps = None if steps is None else alloc(steps)
+        self._qpos = None if qpos is None else alloc({"q": qpos})["q"]
 
-    def extend(self, features, meta, horizon: int, steps=None) -> np.ndarray:
-        """Append n trajectories (features (n, M, w), meta (n,), optional raw windows); returns their ids."""
+    def extend(self, features, meta, horizon: int, steps=None, qpos=None) -> np.ndarray:
+        """Append n trajectories (features (n, M, w), meta (n,), optional raw windows and joint states);
+        returns their ids. A buffer that keeps raw windows or joint states needs them on every call."""
         n = len(next(iter(features.values())))
         if self.horizon is None:
-            self._allocate(features, meta, horizon, steps)
+            self._allocate(features, meta, horizon, steps, qpos)
         elif horizon != self.horizon or features.keys() != self._features.keys():
             raise ValueError(f"buffer holds {self.horizon}-step trajectories, got {horizon}-step ones")
         ids = np.arange(self.next_id, self.next_id + n, dtype=np.int64)
@@ -77,6 +82,10 @@ class TrajectoryBuffer:
                 raise ValueError("this buffer keeps raw steps: pass them")
             for k, v in steps.items():
                 self._steps[k][slots] = v[keep]
+        if self._qpos is not None:
+            if qpos is None:
+                raise ValueError("this buffer keeps joint states: pass them")
+            self._qpos[slots] = qpos[keep]
         self.next_id += n
         self.size = min(self.capacity, self.size + n)
         return ids
@@ -94,6 +103,7 @@ class TrajectoryBuffer:
             meta={k: v[slots] for k, v in self._meta.items()},
             horizon=int(self.horizon or 0),
             steps=steps,
+            qpos=None if self._qpos is None else self._qpos[slots],
         )
 
     def all(self) -> TrajectoryBatch:
@@ -114,6 +124,8 @@ class TrajectoryBuffer:
         arrays |= {f"meta/{k}": v for k, v in batch.meta.items()}
         if batch.steps is not None:
             arrays |= {f"steps/{k}": v for k, v in batch.steps.items()}
+        if batch.qpos is not None:
+            arrays["qpos"] = batch.qpos
         info = {"format": FILE_FORMAT, "version": FILE_VERSION, "horizon": self.horizon}
         info |= {"capacity": self.capacity, "next_id": self.next_id}
         arrays["info"] = np.array(json.dumps(info))
@@ -153,7 +165,10 @@ class TrajectoryBuffer:
             if np.any(np.diff(ids) != 1):
                 raise ConfigError(f"{path}: trajectory ids are not consecutive")
             steps = group("steps") or None
-            buf.extend(group("features"), group("meta"), int(info["horizon"]), steps)
+            qpos = arrays.get("qpos")
+            if qpos is not None and (qpos.ndim != 3 or len(qpos) != len(ids) or qpos.shape[2] != QPOS_WIDTH):
+                raise ConfigError(f"{path}: its joint states do not match its {len(ids)} trajectories")
+            buf.extend(group("features"), group("meta"), int(info["horizon"]), steps, qpos)
         else:
             buf.next_id = int(info["next_id"])
         return buf

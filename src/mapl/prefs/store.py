@@ -22,7 +22,8 @@ import numpy as np
 from mapl.errors import ConfigError
 from mapl.prefs.prompts import PairBatch
 from mapl.prefs.teacher import Reply
-from mapl.prefs.trajectory import META_FIELDS, TrajectoryBatch
+from mapl.prefs.trajectory import META_FIELDS, REPLAY_STRIDE, TrajectoryBatch
+from mapl.sim.state_record import REPLAY_FIELDS
 
 RUN_STORE_FILE = "labels.sqlite"  # a run folder's label store
 APPLICATION_ID = 0x4D41504C  # "MAPL"
@@ -32,6 +33,7 @@ _CHUNK = 500  # ids per "IN (...)" query
 HUMAN_TEACHER = "human"  # the teacher of labels given in mapl ui
 HUMAN_MODEL_PREFIX = "human:"  # + who: the model part of their key
 HUMAN_QUERY = "momq"
+QPOS_WIDTH = REPLAY_FIELDS["qpos"][0][0]
 
 SCHEMA = """
 CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
@@ -59,11 +61,14 @@ CREATE TABLE failures (
 CREATE TABLE runs (
     run_id INTEGER PRIMARY KEY, started REAL NOT NULL, finished REAL, settings TEXT NOT NULL, summary TEXT);
 """
-# Added after schema 1 shipped; created on open, so older stores gain it without a version bump.
-UNUSABLE_TABLE = """
+# Added after schema 1 shipped; created on open, so older stores gain them without a version bump.
+ADDED_TABLES = """
 CREATE TABLE IF NOT EXISTS unusable_replies (
     model TEXT NOT NULL, prompt_hash TEXT NOT NULL, sample INTEGER NOT NULL, reason TEXT NOT NULL,
     created REAL NOT NULL, PRIMARY KEY (model, prompt_hash, sample));
+CREATE TABLE IF NOT EXISTS trajectory_qpos (
+    traj_id INTEGER PRIMARY KEY REFERENCES trajectories (traj_id), stride INTEGER NOT NULL,
+    frames INTEGER NOT NULL, qpos BLOB NOT NULL);
 """
 
 LABEL_COLUMNS = (
@@ -180,7 +185,7 @@ class LabelStore:
         con.execute("PRAGMA journal_mode=WAL")
         con.execute("PRAGMA synchronous=NORMAL")
         con.execute("PRAGMA foreign_keys=ON")
-        con.execute(UNUSABLE_TABLE)
+        con.executescript(ADDED_TABLES)
 
     def close(self) -> None:
         self._con.close()
@@ -236,7 +241,8 @@ class LabelStore:
         return np.concatenate(flat, axis=1)
 
     def add_trajectories(self, batch: TrajectoryBatch, source: str = "") -> int:
-        """Register trajectories (features and metadata); returns how many were new.
+        """Register trajectories (features, metadata and joint states when the batch has them); returns how
+        many were new.
 
         An id already stored with different features is an error: ids must be unique within a run.
         """
@@ -256,7 +262,30 @@ class LabelStore:
                 meta = [int(batch.meta[k][i]) for k in META_FIELDS]
                 rows.append((tid, source, *meta, blob))
             con.executemany(f"INSERT INTO trajectories VALUES ({','.join('?' * 10)})", rows)
+            if batch.qpos is not None:
+                qpos = np.ascontiguousarray(batch.qpos, np.float32)
+                frames = qpos.shape[1]
+                qrows = [(tid, REPLAY_STRIDE, frames, qpos[i].tobytes()) for i, tid in enumerate(batch.ids.tolist())]
+                con.executemany("INSERT OR IGNORE INTO trajectory_qpos VALUES (?, ?, ?, ?)", qrows)
         return len(rows)
+
+    def joint_states(self, traj_id: int) -> tuple[np.ndarray, int] | None:
+        """A trajectory's joint states (frames, 19) and the control steps between frames; None if not kept."""
+        row = self._con.execute(
+            "SELECT stride, frames, qpos FROM trajectory_qpos WHERE traj_id = ?", (int(traj_id),)
+        ).fetchone()
+        if row is None:
+            return None
+        stride, frames, blob = row
+        if not isinstance(blob, bytes) or frames < 1 or stride < 1 or len(blob) != frames * QPOS_WIDTH * 4:
+            raise ConfigError(f"{self.path}: the joint states of trajectory {traj_id} are damaged")
+        return np.frombuffer(blob, np.float32).reshape(frames, QPOS_WIDTH), int(stride)
+
+    def trajectory_meta(self, traj_id: int) -> dict[str, int] | None:
+        """A trajectory's metadata columns (``META_FIELDS``), or None if it is not stored."""
+        cols = ", ".join(META_FIELDS)
+        row = self._con.execute(f"SELECT {cols} FROM trajectories WHERE traj_id = ?", (int(traj_id),)).fetchone()
+        return None if row is None else dict(zip(META_FIELDS, row, strict=True))
 
     def trajectory_ids(self) -> np.ndarray:
         rows = self._con.execute("SELECT traj_id FROM trajectories ORDER BY traj_id").fetchall()
@@ -319,6 +348,55 @@ class LabelStore:
         except KeyError as exc:
             raise ConfigError(f"pair {exc.args[0]} is not in {self.path}") from None
         return PairBatch(pair_ids, ab[:, 0], ab[:, 1], self.features(ab[:, 0]), self.features(ab[:, 1]), self.horizon)
+
+    def import_labelled(self, source: LabelStore, objectives: Sequence[str], round: int = 0) -> np.ndarray:
+        """Copy ``source``'s pairs that have a label for one of ``objectives`` into this store as pairs of
+        ``round``: their trajectories (ids kept, with joint states), every teacher's and person's labels for
+        those objectives, and the replies behind them. One transaction; returns the new pair ids."""
+        if source.path.resolve() == self.path.resolve():
+            raise ConfigError(f"{self.path} cannot import its own labels")
+        wanted = [r for r in source.labels() if r["objective"] in objectives]
+        old_pairs = sorted({r["pair_id"] for r in wanted})
+        if not old_pairs:
+            return np.zeros(0, np.int64)
+        if source._layout is None or (self._layout is not None and source._layout != self._layout):
+            raise ConfigError(f"{source.path} holds trajectories with other features than {self.path}")
+        if self._layout is not None and (source._states, source.horizon) != (self._states, self.horizon):
+            raise ConfigError(f"{source.path} holds {source.horizon}-step trajectories, {self.path} others")
+        pairs = source._rows("SELECT pair_id, traj_a, traj_b FROM pairs WHERE pair_id IN ({})", old_pairs)
+        traj_ids = sorted({t for _, a, b in pairs for t in (a, b)})
+        trajectories = source._rows("SELECT * FROM trajectories WHERE traj_id IN ({})", traj_ids)
+        qpos = source._rows("SELECT * FROM trajectory_qpos WHERE traj_id IN ({})", traj_ids)
+        hashes = sorted({r["prompt_hash"] for r in wanted})
+        replies = source._con.execute(
+            f"SELECT * FROM replies WHERE prompt_hash IN ({','.join('?' * len(hashes))})", hashes
+        ).fetchall() if hashes else []  # fmt: skip
+        with self._tx() as con:
+            if self._layout is None:
+                info = {"features": source._layout, "states": source._states, "horizon": source.horizon}
+                con.execute("INSERT INTO meta VALUES ('layout', ?)", (json.dumps(info),))
+            known = dict(self._rows("SELECT traj_id, features FROM trajectories WHERE traj_id IN ({})", traj_ids))
+            clash = [row[0] for row in trajectories if row[0] in known and known[row[0]] != row[-1]]
+            if clash:
+                raise ConfigError(f"trajectory id {clash[0]} is already in {self.path} with other data")
+            con.executemany(f"INSERT OR IGNORE INTO trajectories VALUES ({','.join('?' * 10)})", trajectories)
+            con.executemany("INSERT OR IGNORE INTO trajectory_qpos VALUES (?, ?, ?, ?)", qpos)
+            start = con.execute("SELECT coalesce(max(pair_id), -1) + 1 FROM pairs").fetchone()[0]
+            new_id = {old: start + i for i, (old, _, _) in enumerate(sorted(pairs))}
+            now = time.time()
+            con.executemany(
+                "INSERT INTO pairs (pair_id, traj_a, traj_b, round, created) VALUES (?, ?, ?, ?, ?)",
+                [(new_id[p], a, b, int(round), now) for p, a, b in sorted(pairs)],
+            )
+            columns = [c for c in LABEL_COLUMNS if c not in ("traj_a", "traj_b")]
+            con.executemany(
+                f"INSERT INTO labels ({', '.join(columns)}) VALUES ({','.join('?' * len(columns))})",
+                [tuple(new_id[r[c]] if c == "pair_id" else None if c == "run_id" else r[c] for c in columns)
+                 for r in wanted],
+            )  # fmt: skip
+            con.executemany(f"INSERT OR IGNORE INTO replies VALUES ({','.join('?' * 8)})", replies)
+        self._read_layout()
+        return np.array(sorted(new_id.values()), np.int64)
 
     # --- replies -----------------------------------------------------------------------------------------
 
@@ -408,15 +486,23 @@ class LabelStore:
         return [dict(zip(LABEL_COLUMNS, r, strict=True)) for r in rows]
 
     def preference_data(
-        self, objectives: Sequence[str], query: str | None = None, model: str | None = None
+        self, objectives: Sequence[str], query: str | None = None, model: str | None = None, human: bool = True
     ) -> PreferenceData:
-        """Pairs with a label for at least one of ``objectives`` (the newest label wins when there are several)."""
-        sql = "SELECT pair_id, objective, label, soft, votes_0, votes_1, votes_2 FROM labels WHERE 1"
-        args: list = []
+        """Pairs with a label for at least one of ``objectives``, from teachers asked with ``query`` and ``model``
+        (None: any) and, with ``human``, from people whatever the query (a person answers per objective, as
+        momq and mosq ask). Of several labels for one pair and objective a person's wins, then the newest."""
+        where, args = "1", []
         for col, val in (("query", query), ("model", model)):
             if val is not None:
-                sql, args = sql + f" AND {col} = ?", [*args, val]
-        rows = [r for r in self._con.execute(sql + " ORDER BY created", args) if r[1] in objectives]
+                where, args = where + f" AND {col} = ?", [*args, val]
+        sql = "SELECT pair_id, objective, label, soft, votes_0, votes_1, votes_2 FROM labels WHERE "
+        if human:
+            where, args = f"({where}) OR teacher = ?", [*args, HUMAN_TEACHER]
+        else:
+            where, args = f"({where}) AND teacher != ?", [*args, HUMAN_TEACHER]
+        order = " ORDER BY teacher = ?, created"
+        rows = self._con.execute(sql + where + order, [*args, HUMAN_TEACHER])
+        rows = [r for r in rows if r[1] in objectives]
         pair_ids = np.array(sorted({r[0] for r in rows}), np.int64)
         k, pos = len(objectives), {p: i for i, p in enumerate(pair_ids.tolist())}
         label = np.full((len(pair_ids), k), np.nan)

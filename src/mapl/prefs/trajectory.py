@@ -15,10 +15,12 @@ from typing import Protocol
 import numpy as np
 
 from mapl.prefs.features import SOURCE_FIELDS, downsample
-from mapl.sim.state_record import FIELDS
+from mapl.sim.state_record import FIELDS, REPLAY_FIELDS
 
 DEFAULT_HORIZON = 60
 DEFAULT_STATES = 6
+#: Joint states are kept every REPLAY_STRIDE control steps (25 Hz): enough for a clip, half the bytes.
+REPLAY_STRIDE = 2
 
 #: Per-trajectory metadata columns: name -> dtype.
 META_FIELDS: dict[str, type] = {
@@ -34,13 +36,15 @@ META_FIELDS: dict[str, type] = {
 
 @dataclass
 class TrajectoryBatch:
-    """n trajectories: ids, downsampled features (n, M, width), metadata (n,) and optionally raw windows."""
+    """n trajectories: ids, downsampled features (n, M, width), metadata (n,) and optionally raw windows and
+    joint states ``qpos`` (n, horizon // REPLAY_STRIDE, 19), every REPLAY_STRIDE-th step ending on the last."""
 
     ids: np.ndarray
     features: dict[str, np.ndarray]
     meta: dict[str, np.ndarray]
     horizon: int
     steps: dict[str, np.ndarray] | None = None
+    qpos: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.ids)
@@ -58,12 +62,13 @@ class TrajectoryBatch:
             meta={k: v[index] for k, v in self.meta.items()},
             horizon=self.horizon,
             steps=steps,
+            qpos=None if self.qpos is None else self.qpos[index],
         )
 
 
 class TrajectorySink(Protocol):
     def extend(
-        self, features: dict[str, np.ndarray], meta: dict[str, np.ndarray], horizon: int, steps=None
+        self, features: dict[str, np.ndarray], meta: dict[str, np.ndarray], horizon: int, steps=None, qpos=None
     ) -> np.ndarray: ...
 
 
@@ -75,6 +80,7 @@ class TrajectoryRecorder:
     steps recorded before a ``done`` row that do not fill a window are dropped. With ``terminal_windows`` an
     episode that ends with at least ``horizon`` steps behind it also emits its last ``horizon`` steps (which
     overlap the previous window), so falls and time-outs appear in the buffer with their terminal state.
+    When the record carries ``qpos`` (``REPLAY_FIELDS``), each trajectory keeps its joint states for replay.
     """
 
     num_envs: int
@@ -105,6 +111,9 @@ class TrajectoryRecorder:
                     f"expected {(self.num_envs, *shape)}"
                 )
             self._ring[name] = np.zeros((self.num_envs, self.horizon, *shape), dtype)
+        for name, (shape, dtype, _) in REPLAY_FIELDS.items():
+            if np.shape(record.get(name)) == (self.num_envs, *shape):
+                self._ring[name] = np.zeros((self.num_envs, self.horizon, *shape), dtype)
 
     def add(self, record: Mapping[str, np.ndarray]) -> int:
         """Record one env step for all envs; returns how many trajectories finished on it."""
@@ -141,6 +150,7 @@ class TrajectoryRecorder:
             "terrain_level": np.asarray(record["terrain_level"])[envs].astype(np.int16),
             "tag": np.full(len(envs), self.tag, np.int64),
         }
+        qpos = steps.pop("qpos")[:, REPLAY_STRIDE - 1 :: REPLAY_STRIDE] if "qpos" in steps else None
         features = downsample(steps, self.states)
-        self.sink.extend(features, meta, self.horizon, steps if self.keep_steps else None)
+        self.sink.extend(features, meta, self.horizon, steps if self.keep_steps else None, qpos)
         self.emitted += len(envs)

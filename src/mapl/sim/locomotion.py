@@ -347,6 +347,7 @@ class LocomotionEnv(VecEnv):
         rec["done"][:] = dones
         rec["time_out"][:] = time_outs
         rec["episode_step"][:] = self.episode_length
+        rec["qpos"][:] = self.state[:, ST_QPOS]
 
     # ------------------------------------------------------------------------------------------ resets
     def _reset_envs(self, ids: np.ndarray, curriculum: bool) -> None:

@@ -62,9 +62,22 @@ FIELDS: dict[str, tuple[tuple[int, ...], type, str]] = {
 }
 
 
+#: Kept beside the record to replay the motion (the clips of ``mapl ui``); not part of what a teacher, the scorer
+#: or LLM-written reward code reads, so not in ``FIELDS``.
+REPLAY_FIELDS: dict[str, tuple[tuple[int, ...], type, str]] = {
+    "qpos": (
+        (19,),
+        np.float32,
+        "MuJoCo generalized positions: base position (world frame, m), base quaternion (w, x, y, z), "
+        "12 joint angles in the model's joint order (rad)",
+    ),
+}
+
+
 def empty_record(num_envs: int) -> dict[str, np.ndarray]:
-    """Allocate a zeroed state record for ``num_envs`` envs."""
-    return {name: np.zeros((num_envs, *shape), dtype=dtype) for name, (shape, dtype, _) in FIELDS.items()}
+    """Allocate a zeroed state record (``FIELDS`` and ``REPLAY_FIELDS``) for ``num_envs`` envs."""
+    fields = FIELDS | REPLAY_FIELDS
+    return {name: np.zeros((num_envs, *shape), dtype=dtype) for name, (shape, dtype, _) in fields.items()}
 
 
 def describe() -> str:

@@ -84,6 +84,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     ):
         m.add_argument(flag, type=positive_int, default=None, help=text)
     m.add_argument(
+        "--initial-labels",
+        type=Path,
+        default=None,
+        help="a label store (e.g. another run's labels.sqlite, labelled in 'mapl ui'): its labelled pairs are the "
+        "initial round, instead of rolling out and asking the teacher",
+    )
+    m.add_argument(
         "--reward-mode",
         choices=("potential", "score"),
         default=None,
@@ -194,6 +201,10 @@ def build_mapl_config(args: argparse.Namespace, overrides: dict[str, Any], num_e
         "reward_mode": args.reward_mode,
     }
     data.update({k: v for k, v in flags.items() if v is not None})
+    if args.initial_labels is not None:
+        if not args.initial_labels.is_file():
+            raise ConfigError(f"--initial-labels {args.initial_labels}: no label store there")
+        data["initial_labels"] = str(args.initial_labels.resolve())
     _objective_and_teacher_flags(args, data)
     if args.lambdas:
         data["lambdas"] = _key_values(args.lambdas.split(","), "--lambdas")

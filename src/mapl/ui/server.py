@@ -21,6 +21,7 @@ from urllib.parse import parse_qs, urlsplit
 
 from mapl.errors import ConfigError
 from mapl.prefs.store import LabelStore
+from mapl.ui.clips import ClipThread, ClipUnavailable
 from mapl.ui.view import RunView
 
 log = logging.getLogger("mapl.ui")
@@ -30,7 +31,7 @@ STATIC = {
     "/style.css": ("style.css", "text/css; charset=utf-8"),
 }
 CSP = (
-    "default-src 'none'; script-src 'self'; style-src 'self'; img-src 'self'; connect-src 'self'; "
+    "default-src 'none'; script-src 'self'; style-src 'self'; img-src 'self'; media-src 'self'; connect-src 'self'; "
     "base-uri 'none'; form-action 'none'; frame-ancestors 'none'"
 )
 MAX_BODY = 1024  # bytes of a label POST
@@ -77,10 +78,16 @@ class StoreThread:
 class UIServer(ThreadingHTTPServer):
     daemon_threads = True
 
-    def __init__(self, address: tuple[str, int], store: StoreThread, allowed_hosts: set[str] | None) -> None:
+    def __init__(
+        self, address: tuple[str, int], store: StoreThread, allowed_hosts: set[str] | None, clips: ClipThread
+    ) -> None:
         super().__init__(address, Handler)
-        self.store = store
+        self.store, self.clips = store, clips
         self.allowed_hosts = allowed_hosts  # None: any Host header (only when listening on every address)
+
+    def server_close(self) -> None:
+        super().server_close()
+        self.clips.close()
 
     @property
     def url(self) -> str:
@@ -100,7 +107,7 @@ def make_server(
         raise ConfigError(f"{store_path}: no label store there")
     store = StoreThread(store_path, run_dir, who)
     try:
-        server = UIServer((host, port), store, set())
+        server = UIServer((host, port), store, set(), ClipThread(run_dir))
     except OSError as exc:
         store.close()
         raise ConfigError(f"cannot listen on {host}:{port} ({exc.strerror or exc})") from None
@@ -131,12 +138,9 @@ class Handler(BaseHTTPRequestHandler):
 
     def _send(self, status: int, body: bytes, ctype: str, extra: dict[str, str] | None = None) -> None:
         self.send_response(status)
-        self.send_header("Content-Type", ctype)
-        self.send_header("Content-Length", str(len(body)))
-        self.send_header("X-Content-Type-Options", "nosniff")
-        self.send_header("Cache-Control", "no-store")
-        self.send_header("Referrer-Policy", "no-referrer")
-        for k, v in (extra or {}).items():
+        headers = {"Content-Type": ctype, "Content-Length": str(len(body)), "X-Content-Type-Options": "nosniff",
+                   "Cache-Control": "no-store", "Referrer-Policy": "no-referrer", **(extra or {})}  # fmt: skip
+        for k, v in headers.items():
             self.send_header(k, v)
         self.end_headers()
         if self.command != "HEAD":
@@ -194,7 +198,24 @@ class Handler(BaseHTTPRequestHandler):
                 return self._json(200, self.server.store.call(lambda v: v.pair(int(ids[0]))))
             except KeyError:
                 return self._error(404, "no such pair")
+        if url.path == "/api/clip":
+            return self._clip(parse_qs(url.query).get("traj", []))
         self._error(404, "not found")
+
+    def _clip(self, ids: list[str]) -> None:
+        """One trajectory's MP4, rendered on first request; 404 with the reason when there is none."""
+        if len(ids) != 1 or not ids[0].isdigit():
+            return self._error(400, "give one numeric trajectory id")
+        traj_id = int(ids[0])
+        try:
+            qpos, stride, terrain_type = self.server.store.call(lambda v: v.joint_states(traj_id))
+        except KeyError:
+            return self._error(404, "no clip: this trajectory was stored without its joint states")
+        try:
+            body = self.server.clips.clip(traj_id, qpos, stride, terrain_type)
+        except ClipUnavailable as exc:
+            return self._error(404, str(exc))
+        self._send(200, body, "video/mp4", {"Cache-Control": "private, max-age=600"})
 
     do_HEAD = do_GET
 

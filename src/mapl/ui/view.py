@@ -134,10 +134,12 @@ class RunView:
             side: {k: _finite(v[0]) for k, v in arrays.items() if k in PLOT_FEATURES}
             for side, arrays in (("a", batch.a), ("b", batch.b))
         }
+        traj = {"a": int(batch.traj_a[0]), "b": int(batch.traj_b[0])}
         return {
             "pair_id": pair_id,
-            "traj_a": int(batch.traj_a[0]),
-            "traj_b": int(batch.traj_b[0]),
+            "traj_a": traj["a"],
+            "traj_b": traj["b"],
+            "clips": {side: self.store.joint_states(t) is not None for side, t in traj.items()},
             "horizon": batch.horizon,
             "features": features,
             "labels": labels,
@@ -191,6 +193,14 @@ class RunView:
             reply["prompt_tokens"] / 1e6 * DEFAULT_PRICE_INPUT + reply["completion_tokens"] / 1e6 * DEFAULT_PRICE_OUTPUT
         )
         return {**reply, "answers": answers, "issues": list(parsed.issues), "cost_usd": cost}
+
+    def joint_states(self, traj_id: int) -> tuple[np.ndarray, int, int]:
+        """A trajectory's joint states, the control steps between them and its terrain type; KeyError if none."""
+        meta = self.store.trajectory_meta(traj_id)
+        states = self.store.joint_states(traj_id) if meta is not None else None
+        if states is None:
+            raise KeyError(traj_id)
+        return states[0], states[1], int(meta["terrain_type"])
 
     # --- agreement ---------------------------------------------------------------------------------------
 

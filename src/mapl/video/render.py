@@ -350,6 +350,26 @@ def steps_per_frame(fps: int, policy_dt: float) -> int:
 
 
 # ---------------------------------------------------------------------------------------------- the video
+def open_mp4_writer(path: str | os.PathLike, fps: float, name: str | os.PathLike | None = None) -> Any:
+    """An imageio writer of H.264 / yuv420p MP4 (imageio-ffmpeg bundles its own ffmpeg); ``name`` for errors."""
+    import imageio.v2 as imageio
+
+    try:
+        return imageio.get_writer(
+            path,
+            format="FFMPEG",
+            mode="I",
+            fps=fps,
+            codec="libx264",
+            pixelformat="yuv420p",
+            quality=6,
+            macro_block_size=2,
+            ffmpeg_log_level="error",
+        )
+    except (OSError, RuntimeError, ValueError) as exc:
+        raise MaplError(f"cannot start the MP4 writer (imageio-ffmpeg) for {name or path}: {exc}") from None
+
+
 def shadow_map_size(width: int, height: int) -> int:
     """A shadow map about twice the frame's larger side (a power of two in 512..MAX_SHADOW_SIZE)."""
     return int(min(MAX_SHADOW_SIZE, max(512, 2 ** math.ceil(math.log2(2 * max(width, height))))))
@@ -407,7 +427,6 @@ def render_video(
 
     ``yaw_rate`` holds a fixed yaw-rate command (see ``hold_yaw_rate``). The file appears only when complete.
     """
-    import imageio.v2 as imageio
     from tqdm import tqdm
 
     settings.validate()
@@ -434,20 +453,7 @@ def render_video(
     decorate = (lambda scene: add_ground_grid(scene, data.qpos[:2])) if env.terrain is None else None
     render_s, start = 0.0, time.perf_counter()
     with OffscreenRenderer(model, settings.width, settings.height) as renderer:
-        try:  # imageio-ffmpeg bundles its own ffmpeg binary
-            writer = imageio.get_writer(
-                partial,
-                format="FFMPEG",
-                mode="I",
-                fps=settings.fps,
-                codec="libx264",
-                pixelformat="yuv420p",
-                quality=6,
-                macro_block_size=2,
-                ffmpeg_log_level="error",
-            )
-        except (OSError, RuntimeError, ValueError) as exc:
-            raise MaplError(f"cannot start the MP4 writer (imageio-ffmpeg) for {out}: {exc}") from None
+        writer = open_mp4_writer(partial, settings.fps, name=out)
         try:
             obs = env.get_observations()
             bar = tqdm(range(num_frames), unit="frame", disable=not settings.progress, dynamic_ncols=True)

@@ -120,6 +120,32 @@ function renderPlots(features) {
   box.append(el("p", { class: "muted" }, "blue: trajectory 0 (first), orange: trajectory 1 (second); one point per state"));
 }
 
+// Clips are rendered by the server on first request (a few seconds on a CPU); a failure shows its reason.
+function renderClips(pair) {
+  const box = $("clips");
+  box.replaceChildren();
+  for (const [side, name] of [["a", "first"], ["b", "second"]]) {
+    const traj = pair["traj_" + side];
+    const caption = el("figcaption", {}, `${name}: trajectory ${traj}`);
+    const fig = el("figure", { class: side });
+    if (!pair.clips[side]) {
+      fig.append(el("p", { class: "muted" }, "no clip: stored without joint states"), caption);
+      box.append(fig);
+      continue;
+    }
+    const video = el("video", { "data-traj": traj, autoplay: "", loop: "", playsinline: "", controls: "" });
+    video.muted = true;  // the property, not the attribute, is what lets autoplay start
+    video.addEventListener("error", async () => {
+      const r = await fetch("/api/clip?traj=" + traj).catch(() => null);
+      const got = r ? await r.json().catch(() => ({})) : {};
+      video.replaceWith(el("p", { class: "muted clip-error" }, got.error || "the clip could not be played"));
+    }, { once: true });
+    video.src = "/api/clip?traj=" + encodeURIComponent(traj);
+    fig.append(video, caption);
+    box.append(fig);
+  }
+}
+
 function renderLabels(labels) {
   const body = $("labels").querySelector("tbody");
   body.replaceChildren();
@@ -187,6 +213,7 @@ async function openPair(id) {
   $("pair-title").textContent = `Pair ${id}: trajectory ${state.pair.traj_a} (first) vs ${state.pair.traj_b} (second)`;
   $("label-status").textContent = "";
   renderSteps();
+  renderClips(state.pair);
   renderPlots(state.pair.features);
   renderLabels(state.pair.labels);
   renderPrompts(state.pair.prompts);
