@@ -28,7 +28,6 @@ from mapl.video.render import (
     add_ground_grid,
     draw_overlay,
     open_mp4_writer,
-    shadow_map_size,
 )
 
 QPOS_WIDTH = 19
@@ -63,7 +62,7 @@ class TrajectoryClips:
         self.settings = settings or ClipSettings()
         self.window = TerrainWindow(terrain) if terrain is not None else None
         model = self.window.model() if self.window is not None else _plane_model()
-        model.vis.quality.shadowsize = shadow_map_size(self.settings.width, self.settings.height)
+        model.light_castshadow[:] = 0  # shadows were 2/3 of a frame in software OpenGL (docs/benchmarks.md)
         model.vis.headlight.ambient[:] = HEADLIGHT_AMBIENT  # small clips: a brighter robot reads better
         if self.window is not None:
             model.light_dir[:] = np.asarray(TERRAIN_LIGHT_DIR) / np.linalg.norm(TERRAIN_LIGHT_DIR)

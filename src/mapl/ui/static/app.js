@@ -218,6 +218,15 @@ async function openPair(id) {
   renderLabels(state.pair.labels);
   renderPrompts(state.pair.prompts);
   for (const li of $("pair-list").children) li.classList.toggle("current", li.dataset.pair === String(id));
+  prefetchNext(id);
+}
+
+// The next pair's clips are asked for while this one is looked at, so labelling never waits for a render.
+function prefetchNext(id) {
+  const i = state.shown.findIndex(p => p.pair_id === id);
+  const next = state.shown[i + 1];
+  if (!next) return;
+  for (const traj of [next.traj_a, next.traj_b]) fetch("/api/clip?traj=" + traj).catch(() => null);
 }
 
 function move(delta) {
