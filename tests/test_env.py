@@ -215,9 +215,10 @@ def test_state_record_fields_and_shapes():
     env = quiet_env(n=5)
     env.step(torch.randn(5, 12))
     rec = env.state_record
-    assert set(rec) == set(sr.FIELDS)
-    for name, (shape, dtype, _) in sr.FIELDS.items():
+    assert set(rec) == set(sr.FIELDS) | set(sr.REPLAY_FIELDS)
+    for name, (shape, dtype, _) in (sr.FIELDS | sr.REPLAY_FIELDS).items():
         assert rec[name].shape == (5, *shape) and rec[name].dtype == dtype
+    np.testing.assert_array_equal(rec["qpos"], env.state[:, 1:20].astype(np.float32))
     np.testing.assert_allclose(rec["action_change"], np.abs(env.actions).sum(axis=1), rtol=1e-5)
     np.testing.assert_allclose(rec["base_height"], env.base_pos[:, 2], rtol=1e-6)
 
