@@ -224,7 +224,7 @@ class LLMTeacher:
             "temperature": None if t == DEFAULT_TEMPERATURE else t,
             "reasoning_effort": c.reasoning_effort,
             "max_completion_tokens": c.max_completion_tokens,
-            "structured": None if c.structured == "none" else c.structured,
+            "structured": None if c.structured == "auto" else c.structured,  # the default keeps the bare name
             "extra_body": extra if c.extra_body else None,
         }
         return " ".join([c.model, *(f"{k}={v}" for k, v in settings.items() if v is not None)])
