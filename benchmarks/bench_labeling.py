@@ -21,7 +21,6 @@ from pathlib import Path
 
 import numpy as np
 
-from mapl.prefs.features import FEATURES
 from mapl.prefs.labeler import Labeler, LabelSettings
 from mapl.prefs.llm import LLMConfig, LLMTeacher
 from mapl.prefs.loopback import LoopbackLLM
@@ -30,6 +29,7 @@ from mapl.prefs.prompts import PairBatch, build_queries
 from mapl.prefs.rule_teacher import RuleTeacher
 from mapl.prefs.store import LabelStore
 from mapl.prefs.trajectory import META_FIELDS, TrajectoryBatch
+from mapl.sim.features import FEATURES
 
 
 def synthetic(n: int, seed: int) -> dict[str, np.ndarray]:

@@ -18,8 +18,9 @@ import torch
 
 import mapl
 from mapl.rewards.learned import LAMBDA_PRESETS, LearnedReward, resolve_lambdas
-from mapl.scoring.features import STATE_DIM
+from mapl.rewards.wrapper import RewardWrapper
 from mapl.scoring.model import PreferenceScorer, ScorerConfig
+from mapl.sim.features import STATE_DIM
 
 
 def step_time(env, steps: int) -> float:
@@ -36,7 +37,7 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=100)
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args()
-    env = mapl.make_vec_env("plane", args.num_envs, seed=0)
+    env = RewardWrapper(mapl.make_vec_env("plane", args.num_envs, seed=0))
     sizes = {"paper (256/512)": {}, "cpu preset (128/256)": {"embed_dim": 128, "ff_dim": 256}}
     rewards = {}
     for name, arch in sizes.items():
@@ -47,10 +48,10 @@ def main() -> None:
     step_time(env, 10)
     times: dict[str, list[float]] = {"expert": [], **{k: [] for k in rewards}}
     for _ in range(args.repeats):
-        env.reward_override = None
+        env.reward = None
         times["expert"].append(step_time(env, args.steps))
         for name, reward in rewards.items():
-            env.reward_override = reward
+            env.reward = reward
             times[name].append(step_time(env, args.steps))
     base = float(np.median(times["expert"]))
     out = {"num_envs": args.num_envs, "expert_step_ms": round(base * 1e3, 2)}

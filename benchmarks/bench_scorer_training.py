@@ -18,9 +18,9 @@ import time
 import numpy as np
 import torch
 
-from mapl.scoring.features import STATE_DIM
 from mapl.scoring.model import PreferenceScorer, ScorerConfig
 from mapl.scoring.train import PairData, ScorerTrainConfig, train_scorer
+from mapl.sim.features import STATE_DIM
 
 
 def main() -> None:

@@ -10,12 +10,12 @@ import pytest
 from mapl.cli import main
 from mapl.eval import ranking
 from mapl.prefs.buffer import TrajectoryBuffer
-from mapl.prefs.features import FEATURES
 from mapl.prefs.labeler import LabelSettings
 from mapl.prefs.loopback import LoopbackLLM
 from mapl.prefs.rule_teacher import RuleTeacher
 from mapl.prefs.store import LabelStore
 from mapl.prefs.trajectory import META_FIELDS, TrajectoryBatch
+from mapl.sim.features import FEATURES
 from mapl.sim.state_record import empty_record
 
 EXACT = ["--rule-error-rate", "all=0", "--rule-sample-flip-rate", "0"]

@@ -149,3 +149,19 @@ def test_initial_labels_that_do_not_exist_are_refused_before_any_work(tmp_path, 
                  "--initial-labels", str(tmp_path / "missing.sqlite")])  # fmt: skip
     assert code != 0 and "--initial-labels" in capsys.readouterr().err
     assert not (tmp_path / "r").exists()
+
+
+def test_a_round_due_when_a_run_stopped_runs_before_ppo_goes_on(tmp_path):
+    """Stopped after a block's last iteration was checkpointed but before its round: resume runs that round."""
+    import yaml
+
+    run = tmp_path / "due"
+    assert main(["train", "--iterations", "2", "--out", str(run), *TINY[:-2], "--update-every", "100"]) == 0
+    assert json.loads((run / "mapl_state.json").read_text())["last_update_iteration"] == -1
+    config = yaml.safe_load((run / "config.yaml").read_text())
+    config["mapl"]["update_every"] = 2  # as if the run had stopped in the window after iteration 1
+    (run / "config.yaml").write_text(yaml.safe_dump(config))
+    assert main(["train", "--resume", "--iterations", "1", "--out", str(run), "--no-progress"]) == 0
+    state = json.loads((run / "mapl_state.json").read_text())
+    assert state == {"round": 1, "round_done": True, "iteration": 1, "last_update_iteration": 1}
+    assert logged_iterations(run) == [0, 1, 2]

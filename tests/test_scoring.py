@@ -7,10 +7,10 @@ import pytest
 import torch
 
 from mapl.rewards.learned import LAMBDA_PRESETS, LearnedReward, resolve_lambdas
-from mapl.scoring.features import STATE_DIM, LiveStateFeatures, stack_features
 from mapl.scoring.model import PreferenceScorer, ScorerConfig
 from mapl.scoring.train import PairData, ScorerTrainConfig, bradley_terry_loss, pair_accuracy, train_scorer
 from mapl.sim import state_record as sr
+from mapl.sim.features import STATE_DIM, LiveStateFeatures, stack_features
 
 SMALL = {"embed_dim": 32, "num_heads": 2, "ff_dim": 64}
 
@@ -152,10 +152,9 @@ def test_live_features_sum_a_trailing_window_within_the_episode():
     rng = np.random.default_rng(2)
     live = LiveStateFeatures(1, interval=3)
     idx = 0
-    from mapl.prefs.features import FEATURES
-    from mapl.scoring.features import FEATURE_ORDER
+    from mapl.sim.features import FEATURES
 
-    for name in FEATURE_ORDER:
+    for name in FEATURES:
         if name == "action_change":
             break
         idx += FEATURES[name].width
@@ -172,7 +171,43 @@ def test_live_features_sum_a_trailing_window_within_the_episode():
 
 
 def test_stack_features_matches_state_dim():
-    from mapl.prefs.features import FEATURES
+    from mapl.sim.features import FEATURES
 
     feats = {name: np.zeros((3, 6, f.width)) for name, f in FEATURES.items()}
     assert stack_features(feats).shape == (3, 6, STATE_DIM)
+
+
+def test_offline_and_online_features_give_the_same_state_vectors_on_one_rollout():
+    """Downsampled trajectories (what the scorer trains on) and the live record (what it scores in PPO)."""
+    import torch
+
+    from mapl.prefs.buffer import TrajectoryBuffer
+    from mapl.prefs.trajectory import TrajectoryRecorder
+    from mapl.sim.config import make_env_config
+    from mapl.sim.features import interval_edges
+    from mapl.sim.locomotion import LocomotionEnv
+
+    env = LocomotionEnv(make_env_config("plane", 4, physics={"num_threads": 1}), seed=4)
+    buffer = TrajectoryBuffer(100)
+    recorder = TrajectoryRecorder(4, buffer, horizon=60, states=6)
+    live = LiveStateFeatures(4, interval=10)
+    gen = torch.Generator().manual_seed(4)
+    online, steps = [], []
+    for _ in range(130):
+        env.step(0.5 * torch.randn(4, 12, generator=gen))
+        online.append(live(env.state_record).copy())
+        steps.append(env.state_record["episode_step"].copy())
+        recorder.add(env.state_record)
+    online, steps = np.array(online), np.array(steps)
+    got = buffer.all()
+    offline = stack_features(got.features)  # (n, 6, STATE_DIM)
+    ends = interval_edges(60, 6)[1:] - 1
+    compared = 0
+    for k in range(len(got)):
+        e, start = int(got.meta["env"][k]), int(got.meta["start_step"][k])
+        for j, end in enumerate(ends):
+            t = int(np.flatnonzero(steps[:, e] == start + end)[0])  # the step of state j
+            np.testing.assert_allclose(offline[k, j], online[t, e], rtol=1e-5, atol=1e-6)
+            compared += 1
+    assert compared >= 4 * 2 * 6
+    env.close()

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from mapl.prefs.features import FEATURES
 from mapl.prefs.prompts import PairBatch
 from mapl.prefs.trajectory import META_FIELDS, TrajectoryBatch
+from mapl.sim.features import FEATURES
 
 STATES, HORIZON = 6, 60
 

@@ -3,8 +3,8 @@ import pytest
 
 from mapl.errors import ConfigError
 from mapl.prefs.buffer import TrajectoryBuffer
-from mapl.prefs.features import downsample, interval_edges
 from mapl.prefs.trajectory import TrajectoryRecorder
+from mapl.sim.features import downsample, interval_edges
 from mapl.sim.state_record import empty_record
 
 

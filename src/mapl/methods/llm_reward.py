@@ -138,7 +138,7 @@ def check_candidate(source: str, trial: list[dict[str, np.ndarray]], cfg: LLMRew
 
 
 class CodeReward:
-    """``env.reward_override`` running the accepted code; non-finite values count and become 0."""
+    """The ``RewardWrapper`` reward running the accepted code; non-finite values count and become 0."""
 
     def __init__(self, sandbox: RewardSandbox, num_envs: int, mode: str = "score", scale: float = 1.0):
         self.sandbox, self.mode, self.scale = sandbox, mode, scale
@@ -195,7 +195,7 @@ class LLMRewardMethod:
         else:
             sandbox = self._ask_llm(trial)
         self.reward = CodeReward(sandbox, self.env.num_envs, self.cfg.reward_mode, self.cfg.reward_scale)
-        self.env.reward_override = self.reward
+        self.env.reward = self.reward
 
     def _check_fixed(self, source: str, where: str, trial=None) -> RewardSandbox:
         try:
@@ -267,6 +267,10 @@ class LLMRewardMethod:
                 f"{log[-1]['error']}. Every attempt and its error are in {attempts_dir}"
             )
         return sandbox
+
+    def train(self, iterations: int, show_progress: bool = True) -> dict[str, float]:
+        """PPO on the installed reward function (it never changes during the run)."""
+        return self.trainer.train(iterations, show_progress)
 
     def _on_iteration(self, iteration: int) -> None:
         writer = self.trainer.runner.logger.writer

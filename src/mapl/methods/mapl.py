@@ -1,10 +1,12 @@
 """MAPL (paper Algorithm 1) on RSL-RL: preferences per objective -> multi-head scorer -> potential reward.
 
+``MaplLoop.start`` then ``MaplLoop.train`` are the algorithm, top to bottom:
+
 1. Fill the trajectory buffer B with L trajectories of the initial policy; label pairs; train the scorer.
-2. PPO on r_t = sigma(s_t) - sigma(s_{t-1}) (the env's expert reward is replaced, still logged).
-3. Every T_P PPO iterations: the buffer already holds the newest policy's trajectories (the recorder runs in
-   every env step), so sample new pairs from it, label only those, retrain (or fine-tune) the scorer, and
-   swap it into the reward.
+2. PPO on r_t = sigma(s_t) - sigma(s_{t-1}) for T_P iterations (``RewardWrapper`` gives PPO the learned reward;
+   the env's expert reward is still computed and logged).
+3. The buffer already holds the newest policy's trajectories (the recorder runs in every env step), so sample
+   new pairs from it, label only those, retrain (or fine-tune) the scorer, swap it into the reward; back to 2.
 
 A "round" is one scorer update. Its steps are ordered so that a kill at any point resumes cleanly: the
 buffer is saved, then the round's trajectories and pairs go to the label store and the round is marked
@@ -32,9 +34,9 @@ from mapl.prefs.prompts import build_queries
 from mapl.prefs.store import LabelStore
 from mapl.prefs.trajectory import TrajectoryRecorder
 from mapl.rewards.learned import LAMBDA_PRESETS, LearnedReward, resolve_lambdas
-from mapl.scoring.features import STATE_DIM, stack_features
 from mapl.scoring.model import PreferenceScorer, ScorerConfig
 from mapl.scoring.train import PairData, ScorerTrainConfig, train_scorer
+from mapl.sim.features import STATE_DIM, stack_features
 from mapl.training.run_dir import write_atomic
 
 BUFFER_FILE = "trajectories.npz"
@@ -132,7 +134,8 @@ class MaplLoop:
         self._reward_sum = 0.0
         self._steps = 0
         env.step_hooks.append(self._on_step)
-        trainer.iteration_hooks.append(self._on_iteration)
+        trainer.iteration_hooks.append(self._log_reward_stats)
+        self._round_writer = None
 
     # ------------------------------------------------------------------------------------- lifecycle
     def start(self) -> None:
@@ -175,11 +178,24 @@ class MaplLoop:
             self._heads_sq += (heads**2).mean(axis=0)
             self._steps += 1
 
-    def _on_iteration(self, iteration: int) -> None:
-        self._log_reward_stats(iteration)
-        if (iteration + 1) % self.cfg.update_every == 0 and iteration > self.state["last_update_iteration"]:
-            with torch.inference_mode(False), torch.enable_grad():
-                self.run_round(iteration=iteration)
+    def train(self, iterations: int, show_progress: bool = True) -> dict[str, float]:
+        """Steps 2 and 3 of Algorithm 1 for ``iterations`` PPO iterations: a new round after every T_P-th."""
+        trainer, every = self.trainer, self.cfg.update_every
+        end = trainer.next_iteration + iterations
+        metrics: dict[str, float] = {}
+        with trainer.progress_bar(end, show_progress):
+            self._round_if_due()  # a run stopped between a block's last iteration and its round
+            while trainer.next_iteration < end:
+                block = min(every - trainer.next_iteration % every, end - trainer.next_iteration)
+                metrics = trainer.train(block) or metrics  # PPO on the installed reward
+                self._round_if_due()
+        return metrics
+
+    def _round_if_due(self) -> None:
+        """After the T_P-th iteration of a block: sample, label, fit and install a new scorer (once)."""
+        last = self.trainer.next_iteration - 1
+        if last >= 0 and (last + 1) % self.cfg.update_every == 0 and last > self.state["last_update_iteration"]:
+            self.run_round(iteration=last)
             self._install_reward()
 
     # ------------------------------------------------------------------------------------- one round
@@ -288,7 +304,7 @@ class MaplLoop:
             interval = self.cfg.horizon // self.cfg.states
             self.reward = LearnedReward(self.scorer, self.lambdas, self.env.num_envs, interval,
                                         self.cfg.reward_mode, self.cfg.reward_scale)  # fmt: skip
-            self.env.reward_override = self.reward
+            self.env.reward = self.reward
         else:
             self.reward.swap_scorer(self.scorer)
 
@@ -311,14 +327,20 @@ class MaplLoop:
     def _writer(self):
         return self.trainer.runner.logger.writer
 
+    def _rounds_writer(self):
+        """Rounds run between RSL-RL's learn() calls, when its writer is closed: they get their own event file."""
+        if self._round_writer is None:
+            from torch.utils.tensorboard import SummaryWriter
+
+            self._round_writer = SummaryWriter(log_dir=str(self.run_dir), filename_suffix=".rounds")
+        return self._round_writer
+
     def _log_round(self, iteration: int, summary) -> None:
-        writer = self._writer()
+        writer = self._rounds_writer()
         step = max(iteration, 0)
         acc = self.last_round.get("val_accuracy", {})
         line = ", ".join(f"{k} {v:.2f}" for k, v in acc.items())
         print(f"scorer round {self.last_round['round']}: {self.last_round['pairs']} pairs, held-out accuracy {line}")
-        if writer is None:
-            return
         for name, value in acc.items():
             writer.add_scalar(f"Scorer/val_accuracy_{name}", value, step)
         writer.add_scalar("Scorer/final_loss", self.last_round["final_loss"], step)
@@ -343,6 +365,8 @@ class MaplLoop:
         self._steps = 0
 
     def close(self) -> None:
+        if self._round_writer is not None:
+            self._round_writer.close()
         self.store.close()
 
 

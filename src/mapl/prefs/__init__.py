@@ -16,7 +16,6 @@ Typical use inside a training loop (see docs/preferences.md)::
 """
 
 from mapl.prefs.buffer import TrajectoryBuffer, sample_pairs
-from mapl.prefs.features import FEATURES, downsample
 from mapl.prefs.labeler import Labeler, LabelSettings, LabelSummary
 from mapl.prefs.llm import LLMConfig, LLMTeacher
 from mapl.prefs.objectives import Objective, load_objective_file, load_objectives
@@ -27,6 +26,7 @@ from mapl.prefs.store import LabelStore, PreferenceData
 from mapl.prefs.teacher import Reply, Request, Teacher, TeacherError
 from mapl.prefs.trajectory import TrajectoryBatch, TrajectoryRecorder
 from mapl.prefs.votes import vote
+from mapl.sim.features import FEATURES, downsample
 
 __all__ = [
     "FEATURES",

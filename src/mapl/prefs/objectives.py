@@ -20,7 +20,7 @@ import numpy as np
 from mapl.errors import ConfigError
 from mapl.files import read_yaml
 from mapl.prefs.expressions import Expression
-from mapl.prefs.features import FEATURES
+from mapl.sim.features import FEATURES
 
 DEFAULT_OBJECTIVES = ("velocity", "stability", "smoothness")
 #: Placeholders every text may use besides the objective's own params (filled in when a prompt is rendered).

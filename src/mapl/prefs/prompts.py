@@ -23,8 +23,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from mapl.errors import ConfigError
-from mapl.prefs.features import FEATURES
 from mapl.prefs.objectives import FieldSpec, Objective
+from mapl.sim.features import FEATURES
 
 STRATEGIES = ("momq", "mosq", "sosq")
 OVERALL = "overall"

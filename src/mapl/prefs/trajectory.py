@@ -14,7 +14,7 @@ from typing import Protocol
 
 import numpy as np
 
-from mapl.prefs.features import SOURCE_FIELDS, downsample
+from mapl.sim.features import SOURCE_FIELDS, downsample
 from mapl.sim.state_record import FIELDS, REPLAY_FIELDS
 
 DEFAULT_HORIZON = 60

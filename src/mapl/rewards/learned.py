@@ -19,8 +19,8 @@ import torch
 
 from mapl.errors import ConfigError
 from mapl.rewards.potential import PotentialDifference
-from mapl.scoring.features import LiveStateFeatures
 from mapl.scoring.model import PreferenceScorer
+from mapl.sim.features import LiveStateFeatures
 
 #: The paper's aggregation weights (velocity, stability, smoothness).
 LAMBDA_PRESETS: dict[str, dict[str, float]] = {
@@ -40,7 +40,7 @@ def resolve_lambdas(objectives: Sequence[str], weights: Mapping[str, float]) -> 
 
 
 class LearnedReward:
-    """Callable ``reward(env) -> (N,)`` for ``LocomotionEnv.reward_override``."""
+    """Callable ``reward(env) -> (N,)`` for ``RewardWrapper``: read from the env's state record of the step."""
 
     def __init__(
         self,

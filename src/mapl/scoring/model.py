@@ -22,7 +22,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from mapl.scoring.features import STATE_DIM
+from mapl.sim.features import STATE_DIM
 
 
 @dataclass

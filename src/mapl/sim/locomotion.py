@@ -76,7 +76,7 @@ class LocomotionEnv(VecEnv):
         self._build_world()
         self._allocate(n)
         self.reward_fn = ExpertReward(cfg.rewards.scales, self.dt, cfg.rewards.only_positive_rewards)
-        self.reward_override = None  # callable(env) -> (N,) replacing the expert reward (learned rewards)
+        self.step_faults = np.zeros(self.num_envs, bool)  # envs whose physics faulted on the last step
         self.fixed_command: tuple[float, float, float] | None = None  # set by fix_commands()
         self.step_hooks: list = []  # callables(env) run at the end of every step (trainers, recorders)
         self.reset()
@@ -214,9 +214,10 @@ class LocomotionEnv(VecEnv):
         terminated &= ~faults
         dones = terminated | time_outs
 
-        self._write_state_record(dones, time_outs)  # before rewards: learned rewards read the record
+        self._write_state_record(dones, time_outs)
         rewards = self._compute_rewards()
         rewards[faults] = 0.0
+        self.step_faults = faults
 
         extras: dict[str, Any] = {"log": {}}
         done_ids = np.flatnonzero(dones)
@@ -316,8 +317,6 @@ class LocomotionEnv(VecEnv):
         self.metrics["expert_reward"] = total  # per step, dt-scaled: the paper's "eval reward", whatever PPO sees
         for name, value in self.reward_fn.last_terms.items():
             self.episode_sums[name] += value
-        if self.reward_override is not None:
-            total = np.asarray(self.reward_override(self), dtype=np.float64)
         return np.nan_to_num(total, nan=0.0, posinf=0.0, neginf=0.0)
 
     def _episode_log(self, ids: np.ndarray) -> dict[str, float]:
@@ -477,6 +476,29 @@ class LocomotionEnv(VecEnv):
         self._resample_commands(np.arange(self.num_envs))
         self._apply_heading()
         self.obs_buf = self._compute_observations()
+
+    def reset_to_level(self, level: int) -> TensorDict:
+        """Reset every env onto terrain difficulty row ``level``, keeping its column (evaluation, rendering)."""
+        if self.terrain is None:
+            raise ConfigError("a terrain level needs an uneven terrain; this env is on the plane")
+        rows = self.cfg.terrain_grid.num_rows
+        if not 0 <= level < rows:
+            raise ConfigError(f"terrain level must be in 0..{rows - 1}, got {level}")
+        self.terrain_levels[:] = level
+        self.env_origins[:] = self.terrain.env_origins(self.terrain_levels, self.terrain_cols)
+        self._reset_envs(np.arange(self.num_envs), curriculum=False)
+        self._refresh_state()
+        self._apply_heading()
+        self.obs_buf = self._compute_observations()
+        return self.obs_buf
+
+    def hold_yaw_rate(self, yaw_rate: float) -> TensorDict:
+        """Keep a fixed yaw-rate command (without heading mode ``fix_commands`` zeroes it at every resample);
+        call after every step. Returns the observations, recomputed if the command changed."""
+        if np.any(self.commands[:, 2] != yaw_rate):
+            self.commands[:, 2] = yaw_rate
+            self.obs_buf = self._compute_observations()
+        return self.obs_buf
 
     def inject_fault(self, env_ids: np.ndarray) -> None:
         """Corrupt the state of ``env_ids`` with NaN (for tests and fault drills)."""

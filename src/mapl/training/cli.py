@@ -261,6 +261,9 @@ def _check_reward_code(path: str) -> None:
         raise ConfigError(f"{path}: the reward function was refused: {exc}") from None
 
 
+LEARNED_REWARD_METHODS = ("mapl", "lapp", "llm-reward")
+
+
 def run_train(args: argparse.Namespace) -> int:
     from mapl.sim.locomotion import LocomotionEnv, resolve_device
     from mapl.training import run_dir as rd
@@ -285,6 +288,10 @@ def run_train(args: argparse.Namespace) -> int:
         torch.set_num_threads(args.threads)
         env_cfg.physics.num_threads = args.threads
     env = LocomotionEnv(env_cfg, seed=int(config["seed"]), device=config.get("device", args.device))
+    if config["method"] in LEARNED_REWARD_METHODS:
+        from mapl.rewards.wrapper import RewardWrapper
+
+        env = RewardWrapper(env)  # the method installs its reward before PPO starts
     trainer = Trainer(run_dir, config, env, resume=args.resume)
     loop = None
     if config["method"] in ("mapl", "lapp"):
@@ -305,7 +312,8 @@ def run_train(args: argparse.Namespace) -> int:
             raise
     start = time.time()
     try:
-        trainer.train(args.iterations, show_progress=not args.no_progress)
+        train = loop.train if loop is not None else trainer.train
+        train(args.iterations, show_progress=not args.no_progress)
     finally:
         if loop is not None:
             loop.close()

@@ -1,8 +1,10 @@
 """PPO training of a policy on the Go2 env with RSL-RL: run folder, metrics, checkpoints, resume, progress.
 
-RSL-RL's runner has no callbacks, so the trainer hooks into the env's step: the first step of iteration
-``k + 1`` is the moment iteration ``k``'s update has finished, which is when metrics are written and
+RSL-RL's runner has no callbacks, so the trainer wraps the one call it makes per iteration, the PPO update:
+when it returns, the iteration is finished, its metrics (gathered from the env's steps) are written and
 ``checkpoints/latest.pt`` is replaced. A killed run therefore loses at most the iteration in flight.
+``train(n)`` may be called again and again (a method's loop runs PPO in blocks between its own work); the
+iteration count, the progress bar and the metrics file carry on across calls.
 """
 
 from __future__ import annotations
@@ -12,7 +14,7 @@ import copy
 import csv
 import random
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -109,21 +111,33 @@ class Trainer:
         self.env_steps_offset = 0
         if resume:
             self._resume()
-        self._steps_in_learn = 0
         self._learning = False
+        self._updates = 0
         self._faults_at_iter_start = env.fault_count
+        self.progress: tqdm | None = None
+        self._t0: float | None = None  # when this process's first PPO iteration started
+        self._last_metrics: dict[str, float] = {}
         env.step_hooks.append(self._on_step)
-        self._thread_the_update()
+        self._wrap_the_update()
 
-    def _thread_the_update(self) -> None:
-        """Run RSL-RL's PPO update on ``update_threads`` torch threads (the rest of ``learn`` runs on one)."""
+    @property
+    def next_iteration(self) -> int:
+        """The index the next PPO iteration will have (0 for a new run)."""
+        return int(self.runner.current_learning_iteration)
+
+    def _wrap_the_update(self) -> None:
+        """Run RSL-RL's PPO update on ``update_threads`` torch threads (the rest of ``learn`` runs on one), and
+        finish the iteration when it returns."""
         update = self.runner.alg.update
 
-        def update_on_threads() -> dict[str, float]:
+        def update_then_finish() -> dict[str, float]:
             with torch_threads(self.update_threads):
-                return update()
+                losses = update()
+            self._finish_iteration(self._learn_start + self._updates)
+            self._updates += 1
+            return losses
 
-        self.runner.alg.update = update_on_threads
+        self.runner.alg.update = update_then_finish
 
     # ---------------------------------------------------------------------------------------- resume
     def _resume(self) -> None:
@@ -151,44 +165,43 @@ class Trainer:
             writer.writerows(rows)
 
     # ---------------------------------------------------------------------------------------- loop
+    @contextlib.contextmanager
+    def progress_bar(self, end: int, show: bool = True) -> Iterator[None]:
+        """One progress bar up to iteration ``end`` for every ``train`` call inside the block."""
+        self.progress = tqdm(total=end, initial=self.next_iteration, desc="PPO", unit="it", disable=not show,
+                             dynamic_ncols=True)  # fmt: skip
+        try:
+            yield
+        finally:
+            self.progress.close()
+            self.progress = None
+
     def train(self, num_iterations: int, show_progress: bool = True) -> dict[str, float]:
         """Run ``num_iterations`` more PPO iterations; returns the last iteration's metrics."""
         if num_iterations <= 0:
             return {}
-        self._t0 = time.time()
-        self._learn_start = self.runner.current_learning_iteration
-        self._last_metrics: dict[str, float] = {}
-        self._steps_in_learn = 0
-        total = self._learn_start + num_iterations
-        self.progress = tqdm(
-            total=total,
-            initial=self._learn_start,
-            desc="PPO",
-            unit="it",
-            disable=not show_progress,
-            dynamic_ncols=True,
-        )
+        if self.progress is None:
+            with self.progress_bar(self.next_iteration + num_iterations, show_progress):
+                return self.train(num_iterations)
+        self._learn_start = self.next_iteration
+        self._updates = 0
+        if self._t0 is None:
+            self._t0 = time.time()
         log_path = self.run_dir / "train.log"
         fresh = self._learn_start == 0
         self._learning = True
         try:
             with log_path.open("a") as log, contextlib.redirect_stdout(log), torch_threads(COLLECTION_THREADS):
                 self.runner.learn(num_iterations, init_at_random_ep_len=fresh)
-                self._finish_iteration(self.runner.current_learning_iteration)
         finally:
             self._learning = False
-            self.progress.close()
         # Next call of learn() must not repeat the last iteration index (RSL-RL gotcha).
         self.runner.current_learning_iteration += 1
         return self._last_metrics
 
     def _on_step(self, env: LocomotionEnv) -> None:
-        if not self._learning:  # env steps outside PPO (e.g. collecting initial trajectories)
-            return
-        if self._steps_in_learn and self._steps_in_learn % self.steps_per_iter == 0:
-            self._finish_iteration(self._learn_start + self._steps_in_learn // self.steps_per_iter - 1)
-        self.metrics.update(env)
-        self._steps_in_learn += 1
+        if self._learning:  # not env steps outside PPO (e.g. collecting initial trajectories)
+            self.metrics.update(env)
 
     def _finish_iteration(self, iteration: int) -> None:
         """Record metrics and checkpoint for a finished iteration (its PPO update included)."""
@@ -211,6 +224,8 @@ class Trainer:
         self._last_metrics = row
         for hook in self.iteration_hooks:
             hook(iteration)
+        if self.progress is None:
+            return
         self.progress.n = done_iters
         self.progress.set_postfix(lin=f"{means['lin_vel_tracking']:.3f}", ang=f"{means['ang_vel_tracking']:.3f}")
         self.progress.refresh()

@@ -313,27 +313,18 @@ def make_render_env(
 
 
 def place_on_level(env: LocomotionEnv, level: int) -> None:
-    """Reset every env onto terrain difficulty row ``level`` (its column is kept)."""
+    """Reset every env onto terrain difficulty row ``level`` (its column is kept), with the CLI's wording."""
     if env.terrain is None:
         raise ConfigError("--terrain-level needs a run on an uneven terrain; this run is on the plane")
     rows = env.cfg.terrain_grid.num_rows
     if not 0 <= level < rows:
         raise ConfigError(f"--terrain-level must be in 0..{rows - 1}, got {level}")
-    env.terrain_levels[:] = level
-    env.env_origins[:] = env.terrain.env_origins(env.terrain_levels, env.terrain_cols)
-    # LocomotionEnv.reset() without its random tile assignment
-    env._reset_envs(np.arange(env.num_envs), curriculum=False)
-    env._refresh_state()
-    env._apply_heading()
-    env.obs_buf = env._compute_observations()
+    env.reset_to_level(level)
 
 
 def hold_yaw_rate(env: LocomotionEnv, yaw_rate: float) -> TensorDict:
     """Keep a fixed yaw-rate command: without heading mode the env's fixed commands zero it at every resample."""
-    if np.any(env.commands[:, 2] != yaw_rate):
-        env.commands[:, 2] = yaw_rate
-        env.obs_buf = env._compute_observations()
-    return env.obs_buf
+    return env.hold_yaw_rate(yaw_rate)
 
 
 def steps_per_frame(fps: int, policy_dt: float) -> int:
