@@ -20,10 +20,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
 
 from mapl.errors import ConfigError, MaplError, config_from_dict
 from mapl.files import read_text
+from mapl.methods.registry import initial_policy_steps
 from mapl.methods.reward_code import ENTRY_POINT, NUMPY_FUNCTIONS, RewardCodeError, extract_code
 from mapl.methods.sandbox import RewardSandbox
 from mapl.prefs.objectives import load_objectives
@@ -206,14 +206,10 @@ class LLMRewardMethod:
     def _trial_records(self) -> list[dict[str, np.ndarray]]:
         """State batches of the initial (stochastic) policy, as the candidate will see them in training."""
         if getattr(self, "_trial", None) is None:
-            actor = self.trainer.runner.alg.actor
-            obs = self.env.get_observations()
             records = []
-            with torch.inference_mode():
-                for step in range(self.cfg.trial_steps):
-                    obs, _, _, _ = self.env.step(actor(obs, stochastic_output=True))
-                    if step % 8 == 0 or step == self.cfg.trial_steps - 1:
-                        records.append({k: v.copy() for k, v in self.env.state_record.items()})
+            for step in initial_policy_steps(self.trainer, self.cfg.trial_steps):
+                if step % 8 == 0 or step == self.cfg.trial_steps - 1:
+                    records.append({k: v.copy() for k, v in self.env.state_record.items()})
             self._trial = records
         return self._trial
 

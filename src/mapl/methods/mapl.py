@@ -27,6 +27,7 @@ import numpy as np
 import torch
 
 from mapl.errors import ConfigError, MaplError, config_from_dict
+from mapl.methods.registry import initial_policy_steps
 from mapl.prefs.buffer import TrajectoryBuffer
 from mapl.prefs.labeler import Labeler, LabelSettings
 from mapl.prefs.objectives import load_objectives
@@ -158,15 +159,10 @@ class MaplLoop:
 
     def _collect_initial(self) -> None:
         """Roll out the initial (stochastic) policy until the buffer holds L trajectories."""
-        actor = self.trainer.runner.alg.actor
-        obs = self.env.get_observations()
         need = min(self.cfg.initial_trajectories, self.cfg.buffer_size)
-        max_steps = 50 * self.cfg.horizon
-        with torch.inference_mode():
-            for _ in range(max_steps):
-                if len(self.buffer) >= need:
-                    break
-                obs, _, _, _ = self.env.step(actor(obs, stochastic_output=True))
+        for _ in initial_policy_steps(self.trainer, 50 * self.cfg.horizon):  # the recorder fills the buffer
+            if len(self.buffer) >= need:
+                break
         if len(self.buffer) < 2:
             raise MaplError("the initial policy produced fewer than 2 trajectories")
 

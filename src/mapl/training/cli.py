@@ -13,10 +13,10 @@ import yaml
 from mapl.cli import non_negative_int, positive_int
 from mapl.errors import ConfigError, MaplError, typed_value
 from mapl.files import check_output_folder, read_text, read_yaml
+from mapl.methods.registry import METHODS
 from mapl.sim.config import TERRAINS
 from mapl.training.ppo_config import deep_merge
 
-METHODS = ("expert", "mapl", "lapp", "llm-reward")
 SECTIONS = ("env", "train", "mapl", "llm_reward")
 
 
@@ -32,7 +32,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--method",
-        choices=METHODS,
+        choices=tuple(METHODS),
         default="expert",
         help="reward: expert (the paper's Table), mapl (multi-objective preferences), lapp (one overall "
         "preference, a single-head reward model), llm-reward (a reward function written by the LLM)",
@@ -261,9 +261,6 @@ def _check_reward_code(path: str) -> None:
         raise ConfigError(f"{path}: the reward function was refused: {exc}") from None
 
 
-LEARNED_REWARD_METHODS = ("mapl", "lapp", "llm-reward")
-
-
 def run_train(args: argparse.Namespace) -> int:
     from mapl.sim.locomotion import LocomotionEnv, resolve_device
     from mapl.training import run_dir as rd
@@ -288,35 +285,19 @@ def run_train(args: argparse.Namespace) -> int:
         torch.set_num_threads(args.threads)
         env_cfg.physics.num_threads = args.threads
     env = LocomotionEnv(env_cfg, seed=int(config["seed"]), device=config.get("device", args.device))
-    if config["method"] in LEARNED_REWARD_METHODS:
+    spec = METHODS[config["method"]]
+    if spec.learned_reward:
         from mapl.rewards.wrapper import RewardWrapper
 
         env = RewardWrapper(env)  # the method installs its reward before PPO starts
     trainer = Trainer(run_dir, config, env, resume=args.resume)
-    loop = None
-    if config["method"] in ("mapl", "lapp"):
-        from mapl.methods.mapl import MaplLoop, mapl_config_from_dict
-
-        loop = MaplLoop(trainer, mapl_config_from_dict(config.get("mapl")), resume=args.resume,
-                        progress=not args.no_progress)  # fmt: skip
-    elif config["method"] == "llm-reward":
-        from mapl.methods.llm_reward import LLMRewardMethod, llm_reward_config_from_dict
-
-        loop = LLMRewardMethod(trainer, llm_reward_config_from_dict(config.get("llm_reward")), resume=args.resume,
-                               progress=not args.no_progress)  # fmt: skip
-    if loop is not None:
-        try:
-            loop.start()
-        except BaseException:
-            loop.close()
-            raise
+    method = spec.build(trainer, config, args.resume, not args.no_progress)
     start = time.time()
     try:
-        train = loop.train if loop is not None else trainer.train
-        train(args.iterations, show_progress=not args.no_progress)
+        method.start()
+        method.train(args.iterations, show_progress=not args.no_progress)
     finally:
-        if loop is not None:
-            loop.close()
+        method.close()
     summary = summarize(run_dir, minutes=(time.time() - start) / 60)
     rd.write_summary(run_dir, summary)
     print(format_summary(summary))
