@@ -14,6 +14,7 @@ import time
 from pathlib import Path
 
 from mapl.errors import MaplError
+from mapl.run_folder import RunFolder
 
 DEFAULT_OUT = "runs/demo-mapl"
 DEFAULT_ITERATIONS = 150
@@ -45,7 +46,7 @@ def run_demo(args: argparse.Namespace) -> int:
 
     started = time.perf_counter()
     out = Path(args.out)
-    done = len(_metrics(out)) if (out / "checkpoints" / "latest.pt").is_file() else 0
+    done = len(_metrics(out)) if RunFolder(out).latest.is_file() else 0
     if done < args.iterations:
         _run(main, _train_args(args, out, resume=done > 0, iterations=args.iterations - done))
     curve = out / "learning_curve.png"
@@ -67,7 +68,8 @@ def _train_args(args: argparse.Namespace, out: Path, resume: bool, iterations: i
 def _clips(main, args: argparse.Namespace, out: Path) -> dict[str, Path]:
     """The initial policy (RSL-RL's ``model_0.pt``) and the trained one, same command and seed."""
     clips = {}
-    for name, checkpoint in (("before", out / "model_0.pt"), ("after", out / "checkpoints" / "latest.pt")):
+    folder = RunFolder(out)
+    for name, checkpoint in (("before", folder.initial_model), ("after", folder.latest)):
         path = out / f"{name}.mp4"
         render = ["render", str(out), "--checkpoint", str(checkpoint), "--out", str(path), "--seconds",
                   str(args.seconds), "--fps", "25", "--command", "0.8,0,0", "--seed", str(args.seed)]  # fmt: skip
@@ -83,7 +85,7 @@ def _run(main, argv: list[str]) -> None:
 
 
 def _metrics(run: Path) -> list[dict[str, str]]:
-    path = run / "metrics.csv"
+    path = RunFolder(run).metrics
     if not path.is_file():
         return []
     with open(path, newline="") as fh:

@@ -26,9 +26,10 @@ from mapl.prefs.cli import add_teacher_arguments, make_teacher, teacher_settings
 from mapl.prefs.labeler import LabelSettings
 from mapl.prefs.store import LabelStore
 from mapl.prefs.trajectory import DEFAULT_HORIZON, DEFAULT_STATES
+from mapl.run_folder import RunFolder
 
-STORE_FILE = "labels.sqlite"
-ROLLOUT_FILE = "rollout.npz"
+STORE_FILE = RunFolder.STORE
+ROLLOUT_FILE = RunFolder.ROLLOUT
 RESULT_FILE = "accuracy.json"
 RULE_NOTE = (
     "the offline rule teacher, not an LLM: its mistake rates are calibrated to the paper's Table II, so landing "

@@ -11,6 +11,7 @@ import numpy as np
 from mapl.cli import non_negative_int, positive_int
 from mapl.errors import ConfigError
 from mapl.files import check_output_file
+from mapl.run_folder import RunFolder
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -56,7 +57,7 @@ def run_plot(args: argparse.Namespace) -> int:
 
     check_output_file(args.out, "--out")
     for run in args.run_dirs:
-        if not (run / "metrics.csv").is_file():
+        if not RunFolder(run).metrics.is_file():
             raise ConfigError(f"{run} has no metrics.csv")
     print(f"written to {plot_learning_curves(args.run_dirs, args.out, args.metric, args.x, args.smooth)}")
     return 0

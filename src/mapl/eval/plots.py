@@ -10,11 +10,12 @@ import numpy as np
 
 from mapl.errors import ConfigError
 from mapl.files import read_text
+from mapl.run_folder import RunFolder
 
 
 def read_metrics(run_dir: Path) -> dict[str, np.ndarray]:
     """Columns of RUN/metrics.csv as float arrays."""
-    path = Path(run_dir) / "metrics.csv"
+    path = RunFolder(run_dir).metrics
     rows = list(csv.DictReader(read_text(path, "metrics file").splitlines()))
     if not rows:
         return {}

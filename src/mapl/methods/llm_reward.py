@@ -30,12 +30,12 @@ from mapl.prefs.objectives import load_objectives
 from mapl.prefs.prompts import layout, prompt_hash, rule_lines
 from mapl.prefs.store import LabelStore
 from mapl.rewards.potential import PotentialDifference
+from mapl.run_folder import RunFolder, write_atomic
 from mapl.sim.state_record import FIELDS
-from mapl.training.run_dir import write_atomic
 
-CODE_FILE = "reward_code.py"
-ATTEMPTS_DIR = "reward_code"
-STORE_FILE = "labels.sqlite"
+CODE_FILE = RunFolder.REWARD_CODE
+ATTEMPTS_DIR = RunFolder.REWARD_CODE_ATTEMPTS
+STORE_FILE = RunFolder.STORE
 
 
 @dataclass
@@ -256,7 +256,7 @@ class LLMRewardMethod:
                     break
                 messages = [*messages, {"role": "assistant", "content": reply.text}, feedback_message(error)]
         self.summary = {"attempts": log, "usage": teacher.usage()}
-        write_atomic(self.run_dir / "reward_code.json", json.dumps(self.summary, indent=2))
+        write_atomic(self.run_dir / RunFolder.REWARD_CODE_SUMMARY, json.dumps(self.summary, indent=2))
         if sandbox is None:
             raise MaplError(
                 f"the LLM wrote no usable reward function in {self.cfg.max_attempts} attempts; last error: "

@@ -35,15 +35,15 @@ from mapl.prefs.prompts import build_queries
 from mapl.prefs.store import LabelStore
 from mapl.prefs.trajectory import TrajectoryRecorder
 from mapl.rewards.learned import LAMBDA_PRESETS, LearnedReward, resolve_lambdas
+from mapl.run_folder import RunFolder, write_atomic
 from mapl.scoring.model import PreferenceScorer, ScorerConfig
 from mapl.scoring.train import PairData, ScorerTrainConfig, train_scorer
 from mapl.sim.features import STATE_DIM, stack_features
-from mapl.training.run_dir import write_atomic
 
-BUFFER_FILE = "trajectories.npz"
-STORE_FILE = "labels.sqlite"
-SCORER_FILE = "checkpoints/scorer.pt"
-STATE_FILE = "mapl_state.json"
+BUFFER_FILE = RunFolder.TRAJECTORIES
+STORE_FILE = RunFolder.STORE
+SCORER_FILE = f"{RunFolder.CHECKPOINTS}/{RunFolder.SCORER}"
+STATE_FILE = RunFolder.MAPL_STATE
 
 
 @dataclass

@@ -6,7 +6,7 @@ Typical use inside a training loop (see docs/preferences.md)::
     recorder = TrajectoryRecorder(env.num_envs, buffer)        # then, after every env.step():
     recorder.add(env.state_record)
 
-    store = LabelStore.open(run_dir / "labels.sqlite")
+    store = LabelStore.open(RunFolder(run_dir).store)
     objectives = load_objectives()                              # velocity, stability, smoothness
     labeler = Labeler(store, RuleTeacher(), build_queries("momq", objectives))
     pairs = buffer.sample_pairs(100, rng)                       # (n, 2) trajectory ids

@@ -11,11 +11,12 @@ import numpy as np
 
 from mapl.errors import ConfigError
 from mapl.prefs.trajectory import META_FIELDS, TrajectoryBatch
+from mapl.run_folder import RunFolder
 from mapl.sim.state_record import REPLAY_FIELDS
 
 FILE_FORMAT = "mapl-trajectories"
 FILE_VERSION = 1
-RUN_TRAJECTORY_FILE = "trajectories.npz"  # a run folder's buffer file
+RUN_TRAJECTORY_FILE = RunFolder.TRAJECTORIES  # a run folder's buffer file
 QPOS_WIDTH = REPLAY_FIELDS["qpos"][0][0]
 
 

@@ -23,9 +23,10 @@ from mapl.errors import ConfigError
 from mapl.prefs.prompts import PairBatch
 from mapl.prefs.teacher import Reply
 from mapl.prefs.trajectory import META_FIELDS, REPLAY_STRIDE, TrajectoryBatch
+from mapl.run_folder import RunFolder
 from mapl.sim.state_record import REPLAY_FIELDS
 
-RUN_STORE_FILE = "labels.sqlite"  # a run folder's label store
+RUN_STORE_FILE = RunFolder.STORE  # a run folder's label store
 APPLICATION_ID = 0x4D41504C  # "MAPL"
 SCHEMA_VERSION = 1
 SQLITE_MAGIC = b"SQLite format 3\x00"

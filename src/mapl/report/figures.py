@@ -16,6 +16,7 @@ import numpy as np
 
 from mapl.eval.plots import moving_average, read_metrics
 from mapl.files import read_json
+from mapl.run_folder import RunFolder
 
 TERRAIN_ORDER = ("plane", "waves", "stairs", "obstacles")
 METHOD_ORDER = ("mapl", "expert", "llm-reward", "lapp")
@@ -48,7 +49,7 @@ class SweepRuns:
             if entry["run_id"].startswith("job:"):
                 continue
             path = self.runs_dir / entry["run_id"]
-            if (path / "metrics.csv").is_file():
+            if RunFolder(path).metrics.is_file():
                 self.runs.append(Run(entry["run_id"], entry["method"], entry["terrain"], int(entry["seed"]),
                                      entry.get("variant", ""), path))  # fmt: skip
         self._metrics: dict[str, dict[str, np.ndarray]] = {}

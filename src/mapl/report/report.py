@@ -19,6 +19,7 @@ import numpy as np
 from mapl.errors import ConfigError
 from mapl.files import check_output_folder, read_json, read_yaml
 from mapl.report import figures as F
+from mapl.run_folder import RunFolder
 from mapl.sweep.runner import SWEEP_FILE
 
 REPORT_FILE = "report.md"
@@ -71,7 +72,7 @@ def teachers(sweep: F.SweepRuns) -> dict[str, int]:
     """Teacher kinds behind the preference and code runs (from each run's config.yaml)."""
     kinds: dict[str, int] = {}
     for run in sweep.runs:
-        cfg = read_yaml(run.path / "config.yaml", "run config")
+        cfg = read_yaml(RunFolder(run.path).config, "run config")
         if not isinstance(cfg, dict):
             raise ConfigError(f"run config {run.path / 'config.yaml'} is not a mapping")
         section = cfg.get("mapl") or cfg.get("llm_reward")

@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from mapl.errors import ConfigError, MaplError
+from mapl.run_folder import RunFolder
 from mapl.sweep.grid import Grid, RunSpec
 
 MAPL = [sys.executable, "-m", "mapl.cli"]
@@ -29,7 +30,7 @@ SWEEP_FILE = "sweep.json"
 
 
 def completed_iterations(run_dir: Path) -> int:
-    path = run_dir / "metrics.csv"
+    path = RunFolder(run_dir).metrics
     if not path.is_file():
         return 0
     with path.open() as fh:
@@ -39,9 +40,9 @@ def completed_iterations(run_dir: Path) -> int:
 def run_status(run_dir: Path, iterations: int, needs_eval: bool) -> str:
     """'done', 'eval' (trained, not evaluated), 'resume' (interrupted) or 'new'."""
     done = completed_iterations(run_dir)
-    if done >= iterations and (run_dir / "checkpoints" / "latest.pt").is_file():
+    if done >= iterations and RunFolder(run_dir).latest.is_file():
         return "eval" if needs_eval and not (run_dir / "eval.json").is_file() else "done"
-    if (run_dir / "checkpoints" / "latest.pt").is_file():
+    if RunFolder(run_dir).latest.is_file():
         return "resume"
     return "new"
 

@@ -14,6 +14,7 @@ from mapl.cli import non_negative_int, positive_int
 from mapl.errors import ConfigError, MaplError, typed_value
 from mapl.files import check_output_folder, read_text, read_yaml
 from mapl.methods.registry import METHODS
+from mapl.run_folder import RunFolder
 from mapl.sim.config import TERRAINS
 from mapl.training.ppo_config import deep_merge
 
@@ -319,7 +320,7 @@ def summarize(run_dir: Path, minutes: float, window: int = 10) -> dict[str, Any]
     """Final metrics: means over the last ``window`` iterations of metrics.csv."""
     import csv
 
-    path = run_dir / "metrics.csv"
+    path = RunFolder(run_dir).metrics
     rows = list(csv.DictReader(path.open())) if path.is_file() else []
     tail = rows[-window:]
     keys = (

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
 from pathlib import Path
 from typing import Any
 
@@ -23,11 +22,13 @@ import yaml
 
 from mapl.errors import ConfigError, MaplError
 from mapl.files import read_yaml
+from mapl.run_folder import RunFolder, write_atomic
 from mapl.sim.config import EnvConfig, make_env_config
 
-CONFIG_FILE = "config.yaml"
-CHECKPOINT_DIR = "checkpoints"
-LATEST = "latest.pt"
+CONFIG_FILE = RunFolder.CONFIG
+CHECKPOINT_DIR = RunFolder.CHECKPOINTS
+LATEST = RunFolder.LATEST
+__all__ = ["CONFIG_FILE", "CHECKPOINT_DIR", "LATEST", "RunFolder", "write_atomic"]
 
 
 def _plain(value: Any) -> Any:
@@ -67,16 +68,10 @@ def load_config(run_dir: Path) -> dict[str, Any]:
     return data
 
 
-def write_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
 def latest_checkpoint(run_dir: Path) -> Path | None:
-    path = Path(run_dir) / CHECKPOINT_DIR / LATEST
+    path = RunFolder(run_dir).latest
     return path if path.is_file() else None
 
 
 def write_summary(run_dir: Path, summary: dict[str, Any]) -> None:
-    write_atomic(Path(run_dir) / "summary.json", json.dumps(summary, indent=2))
+    write_atomic(RunFolder(run_dir).summary, json.dumps(summary, indent=2))

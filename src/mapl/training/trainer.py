@@ -24,6 +24,7 @@ from rsl_rl.runners import OnPolicyRunner
 from tqdm import tqdm
 
 from mapl.errors import MaplError
+from mapl.run_folder import RunFolder
 from mapl.scoring.train import torch_threads
 from mapl.sim.locomotion import LocomotionEnv
 from mapl.training import run_dir as rd
@@ -94,6 +95,7 @@ class Trainer:
         update_threads: int | None = None,
     ):
         self.run_dir = Path(run_dir)
+        self.folder = RunFolder(self.run_dir)
         self.update_threads = update_threads or torch.get_num_threads()  # PPO update; collection uses 1
         self.config = config
         self.env = env
@@ -102,7 +104,7 @@ class Trainer:
         self.iteration_hooks: list[Callable[[int], None]] = []  # called with the finished iteration index
         self.metrics = IterationMetrics(env.cfg.terrain_grid.num_rows, weighted=env.terrain is not None)
         self.run_dir.mkdir(parents=True, exist_ok=True)
-        with (self.run_dir / "train.log").open("a") as log, contextlib.redirect_stdout(log):  # RSL-RL's prints
+        with self.folder.train_log.open("a") as log, contextlib.redirect_stdout(log):  # RSL-RL's prints
             self.runner = OnPolicyRunner(
                 env, copy.deepcopy(self.train_cfg), log_dir=str(self.run_dir), device=str(env.device)
             )
@@ -154,7 +156,7 @@ class Trainer:
         self._truncate_metrics(it)
 
     def _truncate_metrics(self, last_iteration: int) -> None:
-        path = self.run_dir / "metrics.csv"
+        path = self.folder.metrics
         if not path.is_file():
             return
         with path.open() as fh:
@@ -187,7 +189,7 @@ class Trainer:
         self._updates = 0
         if self._t0 is None:
             self._t0 = time.time()
-        log_path = self.run_dir / "train.log"
+        log_path = self.folder.train_log
         fresh = self._learn_start == 0
         self._learning = True
         try:
@@ -220,7 +222,7 @@ class Trainer:
                 writer.add_scalar(f"Metrics/{key}", means[key], iteration)
         self.runner.current_learning_iteration = iteration
         info = {"wall_time_s": wall, "env_steps": env_steps}
-        save_checkpoint(self.runner, self.run_dir / rd.CHECKPOINT_DIR / rd.LATEST, info)
+        save_checkpoint(self.runner, self.folder.latest, info)
         self._last_metrics = row
         for hook in self.iteration_hooks:
             hook(iteration)
@@ -231,7 +233,7 @@ class Trainer:
         self.progress.refresh()
 
     def _write_metrics_row(self, row: dict[str, Any]) -> None:
-        path = self.run_dir / "metrics.csv"
+        path = self.folder.metrics
         new = not path.is_file()
         with path.open("a", newline="") as fh:
             writer = csv.DictWriter(fh, fieldnames=METRIC_FIELDS)

@@ -8,7 +8,9 @@ from pathlib import Path
 
 import numpy as np
 
-ROLLOUT_FILE = "rollout.npz"  # written by mapl accuracy beside its label store
+from mapl.run_folder import RunFolder
+
+ROLLOUT_FILE = RunFolder.ROLLOUT  # written by mapl accuracy beside its label store
 
 
 def expert_labels(run_dir: Path | None) -> dict[str, dict[int, float]]:

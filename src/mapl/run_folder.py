@@ -1,0 +1,60 @@
+"""Every path of a run folder, named here once, and the atomic write its files are replaced with.
+
+What each file holds is documented in ``mapl.training.run_dir`` (the training files) and in the methods that
+write the others (``methods/mapl.py``, ``methods/llm_reward.py``, ``eval/accuracy.py``).
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+
+class RunFolder:
+    """The files of one run, as paths under ``root``."""
+
+    CONFIG = "config.yaml"
+    METRICS = "metrics.csv"
+    TRAIN_LOG = "train.log"
+    SUMMARY = "summary.json"
+    CHECKPOINTS = "checkpoints"
+    LATEST = "latest.pt"  # in CHECKPOINTS
+    SCORER = "scorer.pt"  # in CHECKPOINTS
+    INITIAL_MODEL = "model_0.pt"  # RSL-RL's save of the untrained policy
+    STORE = "labels.sqlite"
+    TRAJECTORIES = "trajectories.npz"
+    MAPL_STATE = "mapl_state.json"
+    REWARD_CODE = "reward_code.py"
+    REWARD_CODE_SUMMARY = "reward_code.json"
+    REWARD_CODE_ATTEMPTS = "reward_code"
+    ROLLOUT = "rollout.npz"  # mapl accuracy: the expert reward terms of every pair
+
+    def __init__(self, root: str | os.PathLike) -> None:
+        self.root = Path(root)
+
+    def __repr__(self) -> str:
+        return f"RunFolder({str(self.root)!r})"
+
+    config = property(lambda self: self.root / self.CONFIG)
+    metrics = property(lambda self: self.root / self.METRICS)
+    train_log = property(lambda self: self.root / self.TRAIN_LOG)
+    summary = property(lambda self: self.root / self.SUMMARY)
+    checkpoints = property(lambda self: self.root / self.CHECKPOINTS)
+    latest = property(lambda self: self.root / self.CHECKPOINTS / self.LATEST)
+    scorer = property(lambda self: self.root / self.CHECKPOINTS / self.SCORER)
+    initial_model = property(lambda self: self.root / self.INITIAL_MODEL)
+    store = property(lambda self: self.root / self.STORE)
+    trajectories = property(lambda self: self.root / self.TRAJECTORIES)
+    mapl_state = property(lambda self: self.root / self.MAPL_STATE)
+    reward_code = property(lambda self: self.root / self.REWARD_CODE)
+    reward_code_summary = property(lambda self: self.root / self.REWARD_CODE_SUMMARY)
+    reward_code_attempts = property(lambda self: self.root / self.REWARD_CODE_ATTEMPTS)
+    rollout = property(lambda self: self.root / self.ROLLOUT)
+
+
+def write_atomic(path: str | os.PathLike, text: str) -> None:
+    """Replace ``path`` with ``text``: written beside it, then renamed over it (a crash leaves the old file)."""
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
