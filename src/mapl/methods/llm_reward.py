@@ -29,8 +29,10 @@ from mapl.methods.sandbox import RewardSandbox
 from mapl.prefs.objectives import load_objectives
 from mapl.prefs.prompts import layout, prompt_hash, rule_lines
 from mapl.prefs.store import LabelStore
+from mapl.prefs.trajectory import DEFAULT_HORIZON
 from mapl.rewards.potential import PotentialDifference
 from mapl.run_folder import RunFolder, write_atomic
+from mapl.sim.config import CONTROL_RATE_HZ
 from mapl.sim.state_record import FIELDS
 
 CODE_FILE = RunFolder.REWARD_CODE
@@ -70,7 +72,7 @@ def llm_reward_config_from_dict(data: dict[str, Any] | None) -> LLMRewardConfig:
 FIELD_SHAPES: dict[str, tuple[int, ...]] = {name: shape for name, (shape, _, _) in FIELDS.items()}
 
 
-def reward_prompt(objectives, horizon: int = 60) -> list[dict[str, str]]:
+def reward_prompt(objectives, horizon: int = DEFAULT_HORIZON) -> list[dict[str, str]]:
     """System and user messages asking for ``compute_reward`` (the objectives' texts, the fields, the rules)."""
     lay = layout(states=horizon, horizon=horizon, pairs=1)
     fields = [f'- s["{name}"]: shape ({", ".join(["N", *map(str, shape)]) if shape else "N,"}) - {text}'
@@ -78,7 +80,7 @@ def reward_prompt(objectives, horizon: int = 60) -> list[dict[str, str]]:
     system = [
         "You are a reward engineer for reinforcement learning of legged robots. A Unitree Go2 quadruped is "
         "trained with PPO in simulation, on many robots in parallel, with one reward per robot at every "
-        "policy step (50 Hz). It receives random velocity commands and must learn to walk well.",
+        f"policy step ({CONTROL_RATE_HZ:g} Hz). It receives random velocity commands and must learn to walk well.",
         "",
         "Write the reward function that makes the robot achieve the following objectives.",
     ]

@@ -33,7 +33,7 @@ from mapl.prefs.labeler import Labeler, LabelSettings
 from mapl.prefs.objectives import load_objectives
 from mapl.prefs.prompts import build_queries
 from mapl.prefs.store import LabelStore
-from mapl.prefs.trajectory import TrajectoryRecorder
+from mapl.prefs.trajectory import DEFAULT_HORIZON, DEFAULT_STATES, TrajectoryRecorder
 from mapl.rewards.learned import LAMBDA_PRESETS, LearnedReward, resolve_lambdas
 from mapl.run_folder import RunFolder, write_atomic
 from mapl.scoring.model import PreferenceScorer, ScorerConfig
@@ -57,8 +57,8 @@ class MaplConfig:
     lambdas: dict[str, float] | None = None  # None: the paper's preset for the terrain
     teacher: dict[str, Any] = field(default_factory=lambda: {"kind": "rule"})
     votes: int = 3  # K
-    horizon: int = 60  # H steps per trajectory
-    states: int = 6  # M downsampled states
+    horizon: int = DEFAULT_HORIZON  # H steps per trajectory
+    states: int = DEFAULT_STATES  # M downsampled states
     buffer_size: int = 1000  # B
     initial_trajectories: int = 1000  # L
     initial_pairs: int = 500

@@ -24,12 +24,13 @@ import numpy as np
 
 from mapl.errors import ConfigError
 from mapl.prefs.objectives import FieldSpec, Objective
+from mapl.sim.config import CONTROL_RATE_HZ
 from mapl.sim.features import FEATURES
 
 STRATEGIES = ("momq", "mosq", "sosq")
 OVERALL = "overall"
 SOSQ_ERROR_RATE = 0.37  # paper Table (ranking accuracy): SOSQ overall 63%
-CONTROL_HZ = 50.0
+CONTROL_HZ = CONTROL_RATE_HZ
 DECIMALS = 3
 MAX_ECHO_CHARS = 2_000  # of an unusable reply quoted back in a re-ask
 

@@ -84,7 +84,7 @@ class PhysicsConfig:
     """Simulation timing, PD gains and the solver settings (chosen for speed: docs/environment.md)."""
 
     sim_dt: float = 0.005
-    decimation: int = 4
+    decimation: int = 4  # policy steps at 1 / (sim_dt * decimation) = CONTROL_RATE_HZ
     kp: float = 20.0
     kd: float = 0.5
     action_scale: float = 0.25
@@ -95,6 +95,10 @@ class PhysicsConfig:
     noslip_iterations: int = 2
     num_threads: int = 2
     init_base_height: float = 0.42
+
+
+#: The policy (control) rate of the default physics, the rate prompts and clips are written at.
+CONTROL_RATE_HZ = 1.0 / (PhysicsConfig.sim_dt * PhysicsConfig.decimation)
 
 
 @dataclass

@@ -15,8 +15,8 @@ from typing import Any
 import numpy as np
 
 from mapl.errors import MaplError
+from mapl.sim.config import CONTROL_RATE_HZ  # a clip frame is REPLAY_STRIDE control steps
 
-CONTROL_RATE_HZ = 50.0  # the policy rate; a clip frame is REPLAY_STRIDE control steps
 PLANE_TYPE = 0  # the state record's terrain_type of the plane
 KEPT_CLIPS = 64
 
