@@ -31,9 +31,9 @@ from typing import Any
 
 from mapl.errors import ConfigError
 from mapl.files import read_yaml
+from mapl.methods.registry import METHODS
 from mapl.sim.config import TERRAINS
 
-METHODS = ("expert", "mapl", "lapp", "llm-reward")
 GRID_KEYS = {"name", "runs_dir", "iterations", "common", "method_args", "eval", "jobs", "experiments", "notes"}
 EXPERIMENT_KEYS = {"methods", "terrains", "seeds", "variants", "figure", "notes"}
 VARIANT_KEYS = {"name", "args", "methods", "label"}
