@@ -22,7 +22,8 @@ from mapl.cli import non_negative_int, positive_int
 from mapl.errors import ConfigError, MaplError
 from mapl.eval import ranking
 from mapl.files import check_output_folder
-from mapl.prefs.cli import add_teacher_arguments, make_teacher, teacher_settings
+from mapl.prefs.cli import add_teacher_arguments, teacher_settings
+from mapl.prefs.factory import make_teacher
 from mapl.prefs.labeler import LabelSettings
 from mapl.prefs.store import LabelStore
 from mapl.prefs.trajectory import DEFAULT_HORIZON, DEFAULT_STATES

@@ -216,7 +216,7 @@ class LLMRewardMethod:
         return self._trial
 
     def _ask_llm(self, trial) -> RewardSandbox:
-        from mapl.prefs.cli import make_teacher
+        from mapl.prefs.factory import make_teacher
         from mapl.prefs.teacher import TeacherError
 
         if self.cfg.teacher.get("kind") != "llm":

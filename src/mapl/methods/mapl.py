@@ -116,7 +116,7 @@ class MaplLoop:
         if len(self.label_names) == 1 and not cfg.lambdas:
             weights = {self.label_names[0]: 1.0}  # a single overall preference (SOSQ / LAPP-style)
         self.lambdas = resolve_lambdas(self.label_names, weights)
-        from mapl.prefs.cli import make_teacher
+        from mapl.prefs.factory import make_teacher
 
         self.teacher = make_teacher(cfg.teacher)
         self.settings = LabelSettings(votes=cfg.votes, progress=progress)

@@ -16,6 +16,7 @@ from mapl.cli import non_negative_int, positive_int
 from mapl.errors import ConfigError, MaplError
 from mapl.files import check_output_file, read_text
 from mapl.prefs.buffer import RUN_TRAJECTORY_FILE, TrajectoryBuffer, sample_pairs
+from mapl.prefs.factory import make_teacher
 from mapl.prefs.llm import (
     DEFAULT_TEMPERATURE,
     LOCAL_CONCURRENCY,
@@ -335,25 +336,6 @@ def teacher_settings(args) -> dict:
             "seed": args.rule_seed,
         }
     return {"kind": "llm", **{field: getattr(args, flag) for flag, field in _LLM_FLAGS.items()}}
-
-
-def make_teacher(settings: dict):
-    """A teacher from ``teacher_settings`` output (or the same dict read back from a run's config)."""
-    settings = dict(settings)
-    kind = settings.pop("kind", "rule")
-    if kind == "rule":
-        from mapl.prefs.rule_teacher import RuleTeacher
-
-        return RuleTeacher(
-            settings.get("error_rates") or {},
-            sample_flip_rate=settings.get("sample_flip_rate", DEFAULT_SAMPLE_FLIP_RATE),
-            seed=settings.get("seed", 0),
-        )
-    if kind != "llm":
-        raise ConfigError(f"unknown teacher {kind!r}: use 'rule' or 'llm'")
-    from mapl.prefs.llm import LLMTeacher
-
-    return LLMTeacher(LLMConfig(**settings))
 
 
 def _make_teacher(args):
