@@ -107,11 +107,12 @@ def feature_shape(name: str, states: int) -> tuple[int, int]:
     return (states, FEATURES[name].width)
 
 
-def stack_features(features: Mapping[str, np.ndarray]) -> np.ndarray:
-    """Per-feature arrays (..., width) -> state vectors (..., STATE_DIM) float32: features, then DERIVED."""
+def stack_features(features: Mapping[str, np.ndarray], out: np.ndarray | None = None) -> np.ndarray:
+    """Per-feature arrays (..., width) -> state vectors (..., STATE_DIM) float32: features, then DERIVED
+    (written into ``out`` when given)."""
     parts = {name: np.asarray(features[name], dtype=np.float32) for name in FEATURES}
     vel = np.concatenate([parts["lin_vel_xy"], parts["yaw_rate"]], axis=-1)
-    return np.concatenate([*parts.values(), parts["commands"] - vel], axis=-1)
+    return np.concatenate([*parts.values(), parts["commands"] - vel], axis=-1, out=out)
 
 
 # ---------------------------------------------------------------------------------------------- online
@@ -124,6 +125,7 @@ class LiveStateFeatures:
         self.interval = interval
         self.ring = {name: np.zeros((num_envs, interval), dtype=np.float32) for name in SUMMED}
         self.ptr = 0
+        self.out = np.zeros((num_envs, STATE_DIM), dtype=np.float32)  # reused: this runs at every env step
 
     def __call__(self, record: Mapping[str, np.ndarray]) -> np.ndarray:
         fresh = record["episode_step"] == 1  # first step of an episode: forget the previous episode's steps
@@ -134,7 +136,7 @@ class LiveStateFeatures:
                 ring = self.ring[name]
                 ring[fresh] = 0.0
                 ring[:, self.ptr] = value[:, 0]
-                value = ring.sum(axis=1, keepdims=True)
+                value = ring.sum(axis=1, keepdims=True)  # (N, 1)
             row[name] = value
         self.ptr = (self.ptr + 1) % self.interval
-        return stack_features(row)
+        return stack_features(row, out=self.out)
