@@ -8,7 +8,6 @@ for the whole clip, aimed at the middle of the base's path, so the ground shows 
 
 from __future__ import annotations
 
-import copy
 import os
 import tempfile
 from dataclasses import dataclass
@@ -19,6 +18,7 @@ import numpy as np
 
 from mapl.errors import ConfigError
 from mapl.sim.scene import build_model
+from mapl.sim.state_record import REPLAY_FIELDS
 from mapl.sim.terrain import Terrain
 from mapl.video.render import (
     LIGHT_HEIGHT,
@@ -30,7 +30,7 @@ from mapl.video.render import (
     open_mp4_writer,
 )
 
-QPOS_WIDTH = 19
+QPOS_WIDTH = REPLAY_FIELDS["qpos"][0][0]
 HEADLIGHT_AMBIENT = 0.45
 
 
@@ -133,4 +133,4 @@ class TrajectoryClips:
 def _plane_model() -> mujoco.MjModel:
     from mapl.sim.config import PhysicsConfig
 
-    return copy.copy(build_model(PhysicsConfig()))
+    return build_model(PhysicsConfig())
