@@ -24,6 +24,21 @@ PROJECT = str(Path(__file__).resolve().parents[1])
 SETPRIV = shutil.which("setpriv")
 AS_NOBODY = [SETPRIV or "setpriv", f"--reuid={NOBODY}", f"--regid={NOBODY}", "--clear-groups"]
 IS_ROOT = os.getuid() == 0
+
+
+def _nobody_cannot_start_python() -> bool:
+    """Whether the user nobody fails to run this interpreter on the worker script (a checkout under a private
+    folder, e.g. ``mktemp -d``'s mode 0700, is out of its reach), so that a worker started as nobody dies."""
+    if not IS_ROOT or SETPRIV is None:
+        return False
+    from mapl.methods.sandbox import WORKER
+
+    probe = [*AS_NOBODY, sys.executable, "-I", "-c", f"open({str(WORKER)!r}).close(); import numpy"]
+    return subprocess.run(probe, capture_output=True, cwd="/", timeout=60).returncode != 0
+
+
+NOBODY_CANNOT_REACH = _nobody_cannot_start_python()
+UNREACHABLE = "the user nobody cannot run this interpreter on the worker (checkout in a private folder?)"
 needs_root = pytest.mark.skipif(not IS_ROOT, reason="chroot and the nobody-owned targets need root")
 
 #: Files and directories the probes act on, owned by nobody: before the isolation nobody could change them all.
@@ -273,6 +288,7 @@ def test_chroot_and_landlock_as_root(target, other_pid):
 
 
 @pytest.mark.skipif(IS_ROOT and SETPRIV is None, reason="setpriv is needed to start the worker as a user")
+@pytest.mark.skipif(NOBODY_CANNOT_REACH, reason=UNREACHABLE)
 def test_landlock_alone_blocks_all_but_metadata_changes_of_a_worker_not_started_by_root(target, other_pid):
     if not landlock_abi():
         pytest.skip("this kernel has no Landlock")
@@ -291,6 +307,7 @@ def test_landlock_alone_blocks_all_but_metadata_changes_of_a_worker_not_started_
 
 
 @pytest.mark.skipif(IS_ROOT and SETPRIV is None, reason="setpriv is needed to start the worker as a user")
+@pytest.mark.skipif(NOBODY_CANNOT_REACH, reason=UNREACHABLE)
 def test_a_worker_not_started_by_root_chroots_in_a_user_namespace(target, other_pid):
     before = host_state(target)
     outcomes, limits = run_in_sandbox(probes(target, other_pid), max_fds=4, as_nobody=IS_ROOT)
