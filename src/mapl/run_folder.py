@@ -24,6 +24,7 @@ class RunFolder:
     STORE = "labels.sqlite"
     TRAJECTORIES = "trajectories.npz"
     MAPL_STATE = "mapl_state.json"
+    ROUNDS = "rounds.jsonl"  # one line per finished scorer round: accuracy, loss, how far sigma moved
     REWARD_CODE = "reward_code.py"
     REWARD_CODE_SUMMARY = "reward_code.json"
     REWARD_CODE_ATTEMPTS = "reward_code"
@@ -46,6 +47,7 @@ class RunFolder:
     store = property(lambda self: self.root / self.STORE)
     trajectories = property(lambda self: self.root / self.TRAJECTORIES)
     mapl_state = property(lambda self: self.root / self.MAPL_STATE)
+    rounds = property(lambda self: self.root / self.ROUNDS)
     reward_code = property(lambda self: self.root / self.REWARD_CODE)
     reward_code_summary = property(lambda self: self.root / self.REWARD_CODE_SUMMARY)
     reward_code_attempts = property(lambda self: self.root / self.REWARD_CODE_ATTEMPTS)

@@ -126,7 +126,7 @@ def load_actor(config: dict[str, Any], checkpoint: Path, env: LocomotionEnv) -> 
 
     with open(os.devnull, "w") as sink, contextlib.redirect_stdout(sink):  # RSL-RL prints the networks
         runner = OnPolicyRunner(env, copy.deepcopy(config["train"]), log_dir=None, device="cpu")
-    iteration = load_into_runner(runner, checkpoint)
+    iteration = load_into_runner(runner, checkpoint, actor_only=True)
     actor = runner.get_inference_policy(device="cpu")
     # Recurrent and CNN actors take hidden states or images: their exports have other inputs than one obs row.
     if type(actor) is not MLPModel:

@@ -34,7 +34,7 @@ from mapl.prefs.objectives import load_objectives
 from mapl.prefs.prompts import build_queries
 from mapl.prefs.store import LabelStore
 from mapl.prefs.trajectory import DEFAULT_HORIZON, DEFAULT_STATES, TrajectoryRecorder
-from mapl.rewards.learned import LAMBDA_PRESETS, LearnedReward, resolve_lambdas
+from mapl.rewards.learned import LAMBDA_PRESETS, LearnedReward, critic_width, resolve_lambdas
 from mapl.run_folder import RunFolder, write_atomic
 from mapl.scoring.model import PreferenceScorer, ScorerConfig
 from mapl.scoring.train import PairData, ScorerTrainConfig, train_scorer
@@ -71,6 +71,7 @@ class MaplConfig:
     scorer_update: str = "retrain"  # or "finetune"
     reward_mode: str = "potential"  # or "score" (the paper's ablation)
     reward_scale: float = 1.0
+    privileged_critic: bool = False  # the critic also sees the scorer's inputs, head scores and sigma
     scorer: dict[str, Any] = field(default_factory=dict)  # ScorerConfig overrides
     scorer_train: dict[str, Any] = field(default_factory=dict)  # ScorerTrainConfig overrides
 
@@ -218,6 +219,8 @@ class MaplLoop:
         self._save_state()
         self.last_round = {"round": rnd, "pairs": int(len(pair_ids)), "labels": summary.as_dict(), **result}
         self._log_round(iteration, summary)
+        with RunFolder(self.run_dir).rounds.open("a") as fh:
+            fh.write(json.dumps({"iteration": iteration, **self.last_round}) + "\n")
         return self.last_round
 
     def import_round(self) -> dict[str, Any]:
@@ -283,8 +286,9 @@ class MaplLoop:
         result = train_scorer(scorer, data, train_cfg, progress=self.progress)
         # the head scale is set on the states the policy visits; an imported round has only its pairs' states
         states = stack_features(self.buffer.all().features) if len(self.buffer) else data.states
-        reference = states.reshape(-1, STATE_DIM)
-        scorer.normalise_heads(torch.as_tensor(reference))
+        reference = torch.as_tensor(states.reshape(-1, STATE_DIM))
+        scorer.normalise_heads(reference)
+        swap = self._swap_change(self.scorer, scorer, reference) if self.scorer is not None else {}
         self.scorer = scorer
         path = self.run_dir / SCORER_FILE
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -293,7 +297,18 @@ class MaplLoop:
                    tmp)  # fmt: skip
         tmp.replace(path)
         return {"val_accuracy": result["val_accuracy"], "final_loss": result["train_loss"][-1],
-                "num_train": result["num_train"], "num_val": result["num_val"]}  # fmt: skip
+                "num_train": result["num_train"], "num_val": result["num_val"], **swap}  # fmt: skip
+
+    def _swap_change(self, old: PreferenceScorer, new: PreferenceScorer, states: torch.Tensor) -> dict[str, float]:
+        """How much sigma moves when ``new`` replaces ``old``, on the buffer's states: the correlation of the two
+        and the RMS change in units of the old sigma's spread (the reward jump a critic must absorb)."""
+        lambdas = torch.as_tensor(self.lambdas)
+        with torch.inference_mode():
+            before = (old.normalised(old.score_states(states)) @ lambdas).numpy()
+            after = (new.normalised(new.score_states(states)) @ lambdas).numpy()
+        spread = float(before.std()) or 1.0
+        corr = float(np.corrcoef(before, after)[0, 1]) if before.std() > 0 and after.std() > 0 else float("nan")
+        return {"swap_sigma_corr": corr, "swap_sigma_change": float(np.sqrt(np.mean((after - before) ** 2))) / spread}
 
     def _install_reward(self) -> None:
         if self.reward is None:
@@ -301,6 +316,8 @@ class MaplLoop:
             self.reward = LearnedReward(self.scorer, self.lambdas, self.env.num_envs, interval,
                                         self.cfg.reward_mode, self.cfg.reward_scale)  # fmt: skip
             self.env.reward = self.reward
+            if self.cfg.privileged_critic:
+                self.env.critic_inputs = self.reward.critic_inputs
         else:
             self.reward.swap_scorer(self.scorer)
 
@@ -340,6 +357,12 @@ class MaplLoop:
         for name, value in acc.items():
             writer.add_scalar(f"Scorer/val_accuracy_{name}", value, step)
         writer.add_scalar("Scorer/final_loss", self.last_round["final_loss"], step)
+        for key in ("swap_sigma_corr", "swap_sigma_change"):
+            if key in self.last_round:
+                writer.add_scalar(f"Scorer/{key}", self.last_round[key], step)
+        if "swap_sigma_corr" in self.last_round:
+            print(f"  sigma after the swap: correlation {self.last_round['swap_sigma_corr']:.3f} with the old one, "
+                  f"RMS change {self.last_round['swap_sigma_change']:.2f} old spreads")  # fmt: skip
         counts = self.store.counts()
         for key, value in counts.items():
             writer.add_scalar(f"Labels/{key}", value, step)
@@ -364,6 +387,16 @@ class MaplLoop:
         if self._round_writer is not None:
             self._round_writer.close()
         self.store.close()
+
+
+def privileged_critic_width(config: dict[str, Any]) -> int:
+    """Columns a run's critic sees beyond the env's own (0 without ``mapl.privileged_critic``)."""
+    data = config.get("mapl") or {}
+    if not data.get("privileged_critic"):
+        return 0
+    cfg = mapl_config_from_dict(data)
+    objectives = load_objectives(cfg.objectives, cfg.objective_files, cfg.objective_params)
+    return critic_width(sum(len(q.outputs) for q in build_queries(cfg.query, objectives)))
 
 
 def load_scorer(path: Path) -> PreferenceScorer:

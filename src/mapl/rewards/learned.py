@@ -20,7 +20,7 @@ import torch
 from mapl.errors import ConfigError
 from mapl.rewards.potential import PotentialDifference
 from mapl.scoring.model import PreferenceScorer
-from mapl.sim.features import LiveStateFeatures
+from mapl.sim.features import STATE_DIM, LiveStateFeatures
 
 #: The paper's aggregation weights (velocity, stability, smoothness).
 LAMBDA_PRESETS: dict[str, dict[str, float]] = {
@@ -61,6 +61,7 @@ class LearnedReward:
         self.difference = PotentialDifference(num_envs)
         self.last_heads = np.zeros((num_envs, len(lambdas)), dtype=np.float32)
         self.last_sigma = np.zeros(num_envs, dtype=np.float64)
+        self.last_states = np.zeros((num_envs, self.features.out.shape[1]), dtype=np.float32)
 
     def swap_scorer(self, scorer: PreferenceScorer) -> None:
         """Use a retrained scorer from the next step on (the potential restarts: no cross-model differences)."""
@@ -77,7 +78,26 @@ class LearnedReward:
 
     def __call__(self, env) -> np.ndarray:
         record = env.state_record
-        sigma = self.potential(self.features(record))
+        self.last_states = self.features(record)
+        sigma = self.potential(self.last_states)
         self.last_sigma = sigma
         reward = sigma if self.mode == "score" else self.difference(sigma, record["episode_step"])
         return reward * self.scale
+
+    def critic_inputs(self, dones: np.ndarray) -> np.ndarray:
+        """What the reward was computed from, for a privileged critic: the scorer's standardised inputs, the
+        normalised head scores, sigma and a reset flag (N, critic_width(K)). An env that has just been reset
+        observes a new state the scores do not describe: zeros, flag 1 (its next reward is 0 anyway)."""
+        mean, std = self.scorer.feature_mean.numpy(), self.scorer.feature_std.numpy()
+        columns = np.concatenate(
+            [(self.last_states - mean) / std, self.last_heads, self.last_sigma[:, None], np.zeros((len(dones), 1))],
+            axis=1,
+        ).astype(np.float32)
+        columns[dones] = 0.0
+        columns[dones, -1] = 1.0
+        return columns
+
+
+def critic_width(num_heads: int) -> int:
+    """Columns ``LearnedReward.critic_inputs`` adds to the critic's observations."""
+    return STATE_DIM + num_heads + 2

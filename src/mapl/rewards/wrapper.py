@@ -5,6 +5,10 @@ terms and the paper's metrics as always, and knows nothing about scorers; the wr
 ``reward(env)`` in its place, computed from ``env.state_record`` of the step just taken (written before any
 reset, so a finished episode's row is its terminal state). A step whose physics faulted gets 0, as the env
 does for its own reward. Every other attribute is the wrapped env's.
+
+A privileged (asymmetric) critic: with ``critic_width > 0`` the wrapper appends ``critic_width`` columns to the
+``critic`` observation group, from ``critic_inputs(dones)`` (zeros until a method installs it), so the value
+function can see what the learned reward is computed from; the actor's observations are unchanged.
 """
 
 from __future__ import annotations
@@ -16,16 +20,19 @@ import numpy as np
 import torch
 
 RewardFn = Callable[[Any], np.ndarray]  # env -> (N,) rewards of the step just taken
+CriticInputs = Callable[[np.ndarray], np.ndarray]  # (N,) dones -> (N, critic_width) for the new observations
 
-_OWN = ("env", "reward")
+_OWN = ("env", "reward", "critic_width", "critic_inputs")
 
 
 class RewardWrapper:
     """``env`` with ``reward`` (when set) as the reward returned by ``step``."""
 
-    def __init__(self, env: Any, reward: RewardFn | None = None) -> None:
+    def __init__(self, env: Any, reward: RewardFn | None = None, critic_width: int = 0) -> None:
         object.__setattr__(self, "env", env)
         object.__setattr__(self, "reward", reward)
+        object.__setattr__(self, "critic_width", int(critic_width))
+        object.__setattr__(self, "critic_inputs", None)
 
     def step(self, actions: torch.Tensor):
         obs, rew, dones, extras = self.env.step(actions)
@@ -34,7 +41,25 @@ class RewardWrapper:
             value = np.nan_to_num(value, nan=0.0, posinf=0.0, neginf=0.0)
             value[self.env.step_faults] = 0.0
             rew = torch.from_numpy(value.astype(np.float32)).to(rew.device)
+        if self.critic_width:
+            done = dones.cpu().numpy().astype(bool)
+            extra = self.critic_inputs(done) if self.critic_inputs is not None else None
+            obs = self._with_critic_columns(obs, extra)
         return obs, rew, dones, extras
+
+    def get_observations(self):
+        obs = self.env.get_observations()
+        return self._with_critic_columns(obs, None) if self.critic_width else obs
+
+    def _with_critic_columns(self, obs, extra: np.ndarray | None):
+        n = obs.batch_size[0]
+        if extra is None:
+            extra = np.zeros((n, self.critic_width), dtype=np.float32)
+        extra = np.nan_to_num(np.asarray(extra, dtype=np.float32), nan=0.0, posinf=0.0, neginf=0.0)
+        obs = obs.clone(recurse=False)
+        critic = obs["critic"]
+        obs["critic"] = torch.cat([critic, torch.from_numpy(extra).to(critic.device)], dim=1)
+        return obs
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self.env, name)

@@ -59,11 +59,13 @@ def _load_failure(exc: Exception) -> str:
     return f"{prefix}: {detail}" if detail and "weights_only" not in detail else prefix
 
 
-def load_into_runner(runner: Any, path: Path) -> int:
-    """Restore a runner from ``path``; returns the iteration stored in it."""
+def load_into_runner(runner: Any, path: Path, actor_only: bool = False) -> int:
+    """Restore a runner from ``path``; returns the iteration stored in it. ``actor_only`` for inference: the
+    critic (which may see privileged columns a bare env does not give) and the optimiser are not read."""
     data = read_checkpoint(path)
+    parts = {"actor": True} if actor_only else None
     try:
-        runner.alg.load(data, None, True)
+        runner.alg.load(data, parts, True)
     except (RuntimeError, KeyError) as exc:
         raise MaplError(f"{path} does not match this run's networks: {exc}") from None
     runner.current_learning_iteration = int(data["iter"])
@@ -103,7 +105,7 @@ def load_inference_policy(path: str | Path, env: Any) -> Callable[[TensorDict], 
         train_cfg = make_train_config("cpu")
     with open(os.devnull, "w") as sink, contextlib.redirect_stdout(sink):  # RSL-RL prints the networks
         runner = OnPolicyRunner(env, copy.deepcopy(train_cfg), log_dir=None, device=str(env.device))
-    load_into_runner(runner, ckpt)
+    load_into_runner(runner, ckpt, actor_only=True)
     policy = runner.get_inference_policy(device=str(env.device))
 
     def act(obs: TensorDict) -> torch.Tensor:

@@ -288,9 +288,11 @@ def run_train(args: argparse.Namespace) -> int:
     env = LocomotionEnv(env_cfg, seed=int(config["seed"]), device=config.get("device", args.device))
     spec = METHODS[config["method"]]
     if spec.learned_reward:
+        from mapl.methods.mapl import privileged_critic_width
         from mapl.rewards.wrapper import RewardWrapper
 
-        env = RewardWrapper(env)  # the method installs its reward before PPO starts
+        # the method installs its reward before PPO starts; the critic's width is fixed now, with the runner
+        env = RewardWrapper(env, critic_width=privileged_critic_width(config))
     trainer = Trainer(run_dir, config, env, resume=args.resume)
     method = spec.build(trainer, config, args.resume, not args.no_progress)
     start = time.time()

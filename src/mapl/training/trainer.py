@@ -46,6 +46,10 @@ METRIC_FIELDS = (
     "base_height",
     "expert_reward",
     "faults",
+    "reward_mean",  # the reward PPO saw (per step, over the iteration's rollout)
+    "reward_std",
+    "value_loss",
+    "explained_variance",  # of the critic's values for the rollout's returns, before the update
 )
 
 
@@ -81,6 +85,18 @@ class IterationMetrics:
     def means(self) -> dict[str, float]:
         n = max(self.steps, 1)
         return {k: v / n for k, v in self.sums.items()}
+
+
+def rollout_fit(storage: Any) -> dict[str, float]:
+    """The reward PPO saw in this rollout and how well the critic's values explained its returns."""
+    returns, values = storage.returns.flatten(), storage.values.flatten()
+    var = float(returns.var())
+    rewards = storage.rewards.flatten()
+    return {
+        "reward_mean": float(rewards.mean()),
+        "reward_std": float(rewards.std()),
+        "explained_variance": 1.0 - float((returns - values).var()) / var if var > 0 else float("nan"),
+    }
 
 
 class Trainer:
@@ -133,9 +149,11 @@ class Trainer:
         update = self.runner.alg.update
 
         def update_then_finish() -> dict[str, float]:
+            fit = rollout_fit(self.runner.alg.storage)
             with torch_threads(self.update_threads):
                 losses = update()
-            self._finish_iteration(self._learn_start + self._updates)
+            fit["value_loss"] = float(losses.get("value", float("nan")))
+            self._finish_iteration(self._learn_start + self._updates, fit)
             self._updates += 1
             return losses
 
@@ -205,9 +223,9 @@ class Trainer:
         if self._learning:  # not env steps outside PPO (e.g. collecting initial trajectories)
             self.metrics.update(env)
 
-    def _finish_iteration(self, iteration: int) -> None:
+    def _finish_iteration(self, iteration: int, fit: dict[str, float]) -> None:
         """Record metrics and checkpoint for a finished iteration (its PPO update included)."""
-        means = self.metrics.means()
+        means = {**self.metrics.means(), **fit}
         self.metrics.reset()
         means["faults"] = float(self.env.fault_count - self._faults_at_iter_start)
         self._faults_at_iter_start = self.env.fault_count
@@ -218,7 +236,7 @@ class Trainer:
         self._write_metrics_row(row)
         writer = self.runner.logger.writer
         if writer is not None:
-            for key in METRIC_FIELDS[3:]:
+            for key in (k for k in METRIC_FIELDS[3:] if k != "value_loss"):  # RSL-RL logs that one
                 writer.add_scalar(f"Metrics/{key}", means[key], iteration)
         self.runner.current_learning_iteration = iteration
         info = {"wall_time_s": wall, "env_steps": env_steps}
