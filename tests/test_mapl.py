@@ -15,6 +15,7 @@ import torch
 
 from mapl.cli import main
 from mapl.prefs.store import LabelStore
+from mapl.sim.features import STATE_DIM
 
 from .tiny_runs import TINY_PPO
 
@@ -72,6 +73,28 @@ def test_mapl_run_schedules_scorer_updates_and_resumes(tmp_path):
     assert label_count(run)["pairs"] == 40 + 20 + 20 + 20
     cfg = (run / "config.yaml").read_text()
     assert "teacher" in cfg and "api_key" not in cfg.lower()
+    rounds = [json.loads(line) for line in (run / "rounds.jsonl").read_text().splitlines()]
+    assert [r["round"] for r in rounds] == [0, 1, 2, 3] and "swap_sigma_corr" not in rounds[0]
+    assert all(-1 <= r["swap_sigma_corr"] <= 1 and r["swap_sigma_change"] >= 0 for r in rounds[1:])
+    with (run / "metrics.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert all(float(r["explained_variance"]) <= 1 and float(r["value_loss"]) >= 0 for r in rows)
+
+
+def test_a_privileged_critic_run_trains_resumes_and_evaluates_on_a_bare_env(tmp_path):
+    run = tmp_path / "priv"
+    flags = [*TINY, "--set", "mapl.privileged_critic=true"]
+    assert main(["train", "--iterations", "2", "--out", str(run), *flags]) == 0
+    ckpt = torch.load(run / "checkpoints" / "latest.pt", weights_only=True)
+    actor_in = next(v for v in ckpt["actor_state_dict"].values() if v.ndim == 2).shape[1]
+    critic_in = next(v for v in ckpt["critic_state_dict"].values() if v.ndim == 2).shape[1]
+    assert critic_in == actor_in + STATE_DIM + 3 + 2  # scorer inputs, three heads, sigma, reset flag
+    assert main(["train", "--resume", "--iterations", "1", "--out", str(run), "--no-progress"]) == 0
+    assert logged_iterations(run) == [0, 1, 2]
+    out = tmp_path / "eval.json"
+    assert main(["eval", str(run), "--num-envs", "2", "--steps", "20", "--commands", "0.5",
+                 "--posture-envs", "0", "--out", str(out)]) == 0  # fmt: skip
+    assert json.loads(out.read_text())["velocity_error"]
 
 
 @pytest.mark.slow

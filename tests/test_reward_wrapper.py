@@ -32,3 +32,32 @@ def test_the_wrapper_returns_its_reward_and_leaves_the_env_alone():
     wrapped.episode_length_buf = torch.full((4,), 7)  # RSL-RL sets this on its env: it reaches the env
     assert env.episode_length.tolist() == [7, 7, 7, 7] and wrapped.num_envs == 4
     env.close()
+
+
+def test_a_privileged_critic_sees_what_the_reward_is_computed_from_and_the_actor_does_not():
+    from mapl.rewards.learned import LearnedReward, critic_width
+    from mapl.scoring.model import PreferenceScorer, ScorerConfig
+    from mapl.sim.features import STATE_DIM
+
+    env = LocomotionEnv(make_env_config("plane", 4, physics={"num_threads": 1}), seed=0)
+    width = critic_width(3)
+    wrapped = RewardWrapper(env, critic_width=width)
+    first = wrapped.get_observations()
+    assert first["critic"].shape == (4, env.get_observations()["critic"].shape[1] + width)
+    assert torch.equal(first["policy"], env.get_observations()["policy"])
+    assert not first["critic"][:, -width:].any()  # nothing installed yet: zeros
+
+    scorer = PreferenceScorer(ScorerConfig(input_dim=STATE_DIM, objectives=["a", "b", "c"], embed_dim=16, ff_dim=32))
+    reward = LearnedReward(scorer, np.array([1.5, 1.0, 0.1], np.float32), 4, interval=10)
+    wrapped.reward, wrapped.critic_inputs = reward, reward.critic_inputs
+    obs, _, dones, _ = wrapped.step(torch.zeros(4, 12))
+    extra = obs["critic"][:, -width:].numpy()
+    live = ~dones.numpy().astype(bool)
+    np.testing.assert_allclose(extra[live, STATE_DIM : STATE_DIM + 3], reward.last_heads[live], rtol=1e-6)
+    np.testing.assert_allclose(extra[live, -2], reward.last_sigma[live], rtol=1e-5)
+    assert (extra[live, -1] == 0).all()
+    np.testing.assert_array_equal(obs["policy"].shape, (4, env.get_observations()["policy"].shape[1]))
+
+    flag = reward.critic_inputs(np.array([True, False, False, False]))
+    assert (flag[0, :-1] == 0).all() and flag[0, -1] == 1.0  # a reset env: its scores describe the old episode
+    env.close()

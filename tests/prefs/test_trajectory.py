@@ -56,6 +56,29 @@ def test_terminal_windows_can_be_switched_off():
     assert len(buf) == 2
 
 
+def test_short_falls_are_kept_padded_with_their_terminal_state():
+    buf = TrajectoryBuffer(100)
+    rec = TrajectoryRecorder(3, buf, horizon=12, states=6, short_falls=True)
+    # env 0 falls after 8 steps (kept), env 1 after 4 (< M states: dropped), env 2 times out after 8 (dropped)
+    episode_step = np.zeros(3, np.int32)
+    for t in range(8):
+        episode_step += 1
+        r = record(3, t, episode_step, done=[0, 2] if t == 7 else [1] if t == 3 else [])
+        if t == 7:
+            r["time_out"][2] = 1
+        rec.add(r)
+        episode_step[r["done"].astype(bool)] = 0
+    got = buf.all()
+    assert got.meta["env"].tolist() == [0]
+    heights = got.steps["base_height"][0]
+    assert heights.tolist() == [0, 1, 2, 3, 4, 5, 6, 7, 7, 7, 7, 7]  # the fall, then its terminal state
+    assert got.meta["terminal"][0] == 1 and got.meta["start_step"][0] == 1
+    assert got.features["base_height"][0, :, 0].tolist() == [1, 3, 5, 7, 7, 7]
+    plain = TrajectoryBuffer(100)
+    run(TrajectoryRecorder(1, plain, horizon=12, states=6), 1, 8, {7: [0]})
+    assert len(plain) == 0  # the default drops it, as before
+
+
 def test_downsampling_samples_interval_ends_and_sums_events():
     buf = TrajectoryBuffer(10)
     rec = TrajectoryRecorder(2, buf, horizon=60, states=6)

@@ -66,6 +66,7 @@ class MaplConfig:
     update_every: int = 100  # T_P, in PPO iterations
     pairs_per_update: int = 500
     max_training_pairs: int = 1000  # the scorer trains on the newest labelled pairs
+    label_falls: bool = False  # falls in an episode's first H steps become padded trajectories too
     pair_sampling: str = "matched"  # "matched": partners with similar commands; "random": any two trajectories
     match_neighbours: int = 10
     scorer_update: str = "retrain"  # or "finetune"
@@ -130,7 +131,8 @@ class MaplLoop:
         self.last_round: dict[str, Any] = {}
         if resume:
             self._load()
-        self.recorder = TrajectoryRecorder(env.num_envs, self.buffer, horizon=cfg.horizon, states=cfg.states)
+        self.recorder = TrajectoryRecorder(env.num_envs, self.buffer, horizon=cfg.horizon, states=cfg.states,
+                                           short_falls=cfg.label_falls)  # fmt: skip
         self._heads_sum = np.zeros(len(self.label_names))
         self._heads_sq = np.zeros(len(self.label_names))
         self._reward_sum = 0.0

@@ -79,7 +79,10 @@ class TrajectoryRecorder:
     Per env, a trajectory is emitted every ``horizon`` steps of an episode. A trajectory never spans a reset:
     steps recorded before a ``done`` row that do not fill a window are dropped. With ``terminal_windows`` an
     episode that ends with at least ``horizon`` steps behind it also emits its last ``horizon`` steps (which
-    overlap the previous window), so falls and time-outs appear in the buffer with their terminal state.
+    overlap the previous window), so falls and time-outs appear in the buffer with their terminal state. With
+    ``short_falls`` an episode that ends sooner (a fall in its first ``horizon`` steps, at least ``states``
+    steps long) emits its steps followed by copies of its terminal state up to ``horizon`` (the fall as an
+    absorbing state), so the teacher also sees falls that happen right after a reset.
     When the record carries ``qpos`` (``REPLAY_FIELDS``), each trajectory keeps its joint states for replay.
     """
 
@@ -88,6 +91,7 @@ class TrajectoryRecorder:
     horizon: int = DEFAULT_HORIZON
     states: int = DEFAULT_STATES
     terminal_windows: bool = True
+    short_falls: bool = False
     keep_steps: bool = True
     tag: int = 0
     _ring: dict[str, np.ndarray] = field(default_factory=dict, init=False, repr=False)
@@ -132,14 +136,31 @@ class TrajectoryRecorder:
             emit = full | (done & (self._episode >= self.horizon))
         n = int(emit.sum())
         if n:
-            self._emit(np.flatnonzero(emit), slot, record)
+            self._emit(np.flatnonzero(emit), slot, record, self._window(np.flatnonzero(emit), slot))
+        if self.short_falls:
+            short = done & (self._episode < self.horizon) & (self._episode >= self.states) & ~emit
+            short &= ~np.asarray(record["time_out"]).astype(bool)
+            if short.any():
+                envs = np.flatnonzero(short)
+                self._emit(envs, slot, record, self._padded_window(envs, slot))
+                n += len(envs)
         self._count[full | done] = 0
         self._episode[done] = 0
         return n
 
-    def _emit(self, envs: np.ndarray, slot: int, record: Mapping[str, np.ndarray]) -> None:
-        order = (slot + 1 + np.arange(self.horizon)) % self.horizon  # oldest step first
-        rows, cols = envs[:, None], order[None, :]
+    def _window(self, envs: np.ndarray, slot: int) -> np.ndarray:
+        """Ring slots (len(envs), horizon) of the last ``horizon`` steps, oldest first."""
+        order = (slot + 1 + np.arange(self.horizon)) % self.horizon
+        return np.broadcast_to(order, (len(envs), self.horizon))
+
+    def _padded_window(self, envs: np.ndarray, slot: int) -> np.ndarray:
+        """Ring slots of each env's short episode, oldest first, then its last (terminal) slot repeated."""
+        length = self._episode[envs][:, None]
+        k = np.minimum(np.arange(self.horizon)[None, :], length - 1)
+        return (slot - length + 1 + k) % self.horizon
+
+    def _emit(self, envs: np.ndarray, slot: int, record: Mapping[str, np.ndarray], cols: np.ndarray) -> None:
+        rows = envs[:, None]
         steps = {name: ring[rows, cols] for name, ring in self._ring.items()}
         meta = {
             "env": envs.astype(np.int32),
