@@ -73,12 +73,17 @@ class MaplConfig:
     reward_mode: str = "potential"  # or "score" (the paper's ablation)
     reward_scale: float = 1.0
     privileged_critic: bool = False  # the critic also sees the scorer's inputs, head scores and sigma
+    value_baseline: str = "none"  # "potential": V(s) = W(s) - sigma(s) (rewards/value_baseline.py)
     scorer: dict[str, Any] = field(default_factory=dict)  # ScorerConfig overrides
     scorer_train: dict[str, Any] = field(default_factory=dict)  # ScorerTrainConfig overrides
 
     def __post_init__(self) -> None:
         if self.pair_sampling not in ("matched", "random"):
             raise ConfigError(f"pair_sampling must be 'matched' or 'random', got {self.pair_sampling!r}")
+        if self.value_baseline not in ("none", "potential"):
+            raise ConfigError(f"value_baseline must be 'none' or 'potential', got {self.value_baseline!r}")
+        if self.value_baseline == "potential" and not (self.privileged_critic and self.reward_mode == "potential"):
+            raise ConfigError("mapl.value_baseline=potential needs mapl.privileged_critic=true and reward_mode potential")
         if self.scorer_update not in ("retrain", "finetune"):
             raise ConfigError(f"scorer_update must be 'retrain' or 'finetune', got {self.scorer_update!r}")
         for name in ("votes", "horizon", "states", "buffer_size", "initial_trajectories", "initial_pairs",

@@ -98,6 +98,10 @@ class LearnedReward:
         return columns
 
 
+#: Where sigma sits among the columns ``critic_inputs`` appends (counted from the end of the critic group).
+CRITIC_SIGMA_COLUMN = -2
+
+
 def critic_width(num_heads: int) -> int:
     """Columns ``LearnedReward.critic_inputs`` adds to the critic's observations."""
     return STATE_DIM + num_heads + 2

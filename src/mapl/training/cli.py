@@ -172,6 +172,11 @@ def build_run_config(args: argparse.Namespace) -> dict[str, Any]:
     }
     if args.method in ("mapl", "lapp"):
         config["mapl"] = build_mapl_config(args, deep_merge(file_cfg["mapl"], cli_cfg["mapl"]), env_cfg.num_envs)
+        if config["mapl"]["value_baseline"] == "potential":
+            from mapl.rewards.value_baseline import CLASS_NAME
+
+            critic = config["train"]["critic"]
+            critic.update(class_name=CLASS_NAME, potential_scale=float(config["mapl"]["reward_scale"]))
     if args.method == "llm-reward":
         config["llm_reward"] = build_llm_reward_config(args, deep_merge(file_cfg["llm_reward"], cli_cfg["llm_reward"]))
     return config

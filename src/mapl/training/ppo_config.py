@@ -62,13 +62,31 @@ def deep_merge(base: dict, extra: dict) -> dict:
     return base
 
 
+#: Classes a run config may name beyond RSL-RL's own (which it names without a module path).
+MAPL_CLASSES = frozenset({"mapl.rewards.value_baseline:PotentialBaselineCritic"})
+
+
 def make_train_config(preset: str = "cpu", **overrides: Any) -> dict[str, Any]:
     """A fresh RSL-RL runner config (RSL-RL writes into it, so never share one between runners)."""
     if preset not in PRESETS:
         raise ConfigError(f"unknown PPO preset {preset!r}: choose one of {', '.join(PRESETS)}")
     cfg = copy.deepcopy(_BASE)
     deep_merge(cfg, copy.deepcopy(PRESETS[preset][1]))
-    return deep_merge(cfg, _typed(cfg, copy.deepcopy(overrides), "train."))
+    return check_class_names(deep_merge(cfg, _typed(cfg, copy.deepcopy(overrides), "train.")))
+
+
+def check_class_names(cfg: Any, where: str = "train") -> Any:
+    """Refuse a ``class_name`` with a module path that is not mapl's: RSL-RL imports whatever module it names,
+    so a config file from elsewhere could otherwise run code on load."""
+    if isinstance(cfg, dict):
+        for key, value in cfg.items():
+            if key == "class_name" and isinstance(value, str):
+                if any(c in value for c in ".:") and value not in MAPL_CLASSES:
+                    raise ConfigError(f"{where}.class_name {value!r}: only RSL-RL's classes (a plain name such as "
+                                      f"MLPModel) or {', '.join(sorted(MAPL_CLASSES))}")  # fmt: skip
+            else:
+                check_class_names(value, f"{where}.{key}")
+    return cfg
 
 
 def _typed(base: dict, overrides: dict, prefix: str) -> dict:

@@ -24,6 +24,7 @@ from mapl.errors import ConfigError, MaplError
 from mapl.files import read_yaml
 from mapl.run_folder import RunFolder, write_atomic
 from mapl.sim.config import EnvConfig, make_env_config
+from mapl.training.ppo_config import check_class_names
 
 CONFIG_FILE = RunFolder.CONFIG
 CHECKPOINT_DIR = RunFolder.CHECKPOINTS
@@ -65,6 +66,7 @@ def load_config(run_dir: Path) -> dict[str, Any]:
     data = read_yaml(path, "run config")
     if not isinstance(data, dict) or "env" not in data or "train" not in data:
         raise ConfigError(f"{path} lacks the 'env' and 'train' sections of a mapl run config")
+    check_class_names(data["train"], f"{path}: train")
     return data
 
 
