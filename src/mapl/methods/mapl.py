@@ -83,7 +83,7 @@ class MaplConfig:
         if self.value_baseline not in ("none", "potential"):
             raise ConfigError(f"value_baseline must be 'none' or 'potential', got {self.value_baseline!r}")
         if self.value_baseline == "potential" and not (self.privileged_critic and self.reward_mode == "potential"):
-            raise ConfigError("mapl.value_baseline=potential needs mapl.privileged_critic=true and reward_mode potential")
+            raise ConfigError("mapl.value_baseline=potential needs mapl.privileged_critic=true, reward_mode potential")
         if self.scorer_update not in ("retrain", "finetune"):
             raise ConfigError(f"scorer_update must be 'retrain' or 'finetune', got {self.scorer_update!r}")
         for name in ("votes", "horizon", "states", "buffer_size", "initial_trajectories", "initial_pairs",
