@@ -74,6 +74,7 @@ class MaplConfig:
     reward_scale: float = 1.0
     privileged_critic: bool = False  # the critic also sees the scorer's inputs, head scores and sigma
     value_baseline: str = "none"  # "potential": V(s) = W(s) - sigma(s) (rewards/value_baseline.py)
+    terminal_potential: str = "state"  # "zero": a fall ends in potential 0 (rewards/potential.py)
     scorer: dict[str, Any] = field(default_factory=dict)  # ScorerConfig overrides
     scorer_train: dict[str, Any] = field(default_factory=dict)  # ScorerTrainConfig overrides
 
@@ -84,6 +85,8 @@ class MaplConfig:
             raise ConfigError(f"value_baseline must be 'none' or 'potential', got {self.value_baseline!r}")
         if self.value_baseline == "potential" and not (self.privileged_critic and self.reward_mode == "potential"):
             raise ConfigError("mapl.value_baseline=potential needs mapl.privileged_critic=true, reward_mode potential")
+        if self.terminal_potential not in ("state", "zero"):
+            raise ConfigError(f"terminal_potential must be 'state' or 'zero', got {self.terminal_potential!r}")
         if self.scorer_update not in ("retrain", "finetune"):
             raise ConfigError(f"scorer_update must be 'retrain' or 'finetune', got {self.scorer_update!r}")
         for name in ("votes", "horizon", "states", "buffer_size", "initial_trajectories", "initial_pairs",
@@ -320,8 +323,8 @@ class MaplLoop:
     def _install_reward(self) -> None:
         if self.reward is None:
             interval = self.cfg.horizon // self.cfg.states
-            self.reward = LearnedReward(self.scorer, self.lambdas, self.env.num_envs, interval,
-                                        self.cfg.reward_mode, self.cfg.reward_scale)  # fmt: skip
+            self.reward = LearnedReward(self.scorer, self.lambdas, self.env.num_envs, interval, self.cfg.reward_mode,
+                                        self.cfg.reward_scale, self.cfg.terminal_potential)  # fmt: skip
             self.env.reward = self.reward
             if self.cfg.privileged_critic:
                 self.env.critic_inputs = self.reward.critic_inputs

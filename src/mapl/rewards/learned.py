@@ -50,9 +50,13 @@ class LearnedReward:
         interval: int,
         mode: str = "potential",
         scale: float = 1.0,
+        terminal_potential: str = "state",
     ):
         if mode not in ("potential", "score"):
             raise ConfigError(f"learned reward mode must be 'potential' or 'score', got {mode!r}")
+        if terminal_potential not in ("state", "zero"):
+            raise ConfigError(f"terminal potential must be 'state' or 'zero', got {terminal_potential!r}")
+        self.terminal_potential = terminal_potential
         self.scorer = scorer.eval()
         self.lambdas = torch.as_tensor(lambdas, dtype=torch.float32)
         self.mode = mode
@@ -81,7 +85,13 @@ class LearnedReward:
         self.last_states = self.features(record)
         sigma = self.potential(self.last_states)
         self.last_sigma = sigma
-        reward = sigma if self.mode == "score" else self.difference(sigma, record["episode_step"])
+        if self.mode == "score":
+            reward = sigma
+        else:
+            absorbing = None
+            if self.terminal_potential == "zero":
+                absorbing = np.asarray(record["done"], bool) & ~np.asarray(record["time_out"], bool)
+            reward = self.difference(sigma, record["episode_step"], absorbing)
         return reward * self.scale
 
     def critic_inputs(self, dones: np.ndarray) -> np.ndarray:

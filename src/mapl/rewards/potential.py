@@ -21,8 +21,13 @@ class PotentialDifference:
     def restart(self) -> None:
         self._restart = True
 
-    def __call__(self, phi: np.ndarray, episode_step: np.ndarray) -> np.ndarray:
+    def __call__(self, phi: np.ndarray, episode_step: np.ndarray, absorbing: np.ndarray | None = None) -> np.ndarray:
+        """``absorbing``: envs whose episode ended here in a terminal (not timed-out) state, whose potential is
+        taken as 0, the boundary condition under which potential-based shaping leaves the optimal policy alone
+        (Ng et al. 1999); otherwise a fall would earn phi(s_T) as if the robot stayed in s_T forever."""
         reward = phi - self.prev
+        if absorbing is not None:
+            reward[absorbing] = -self.prev[absorbing]
         reward[episode_step == 1] = 0.0
         if self._restart:
             reward[:] = 0.0
