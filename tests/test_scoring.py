@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import torch
 
+from mapl.errors import ConfigError
 from mapl.rewards.learned import LAMBDA_PRESETS, LearnedReward, resolve_lambdas
 from mapl.scoring.model import PreferenceScorer, ScorerConfig
 from mapl.scoring.train import PairData, ScorerTrainConfig, bradley_terry_loss, pair_accuracy, train_scorer
@@ -146,6 +147,29 @@ def test_potential_difference_telescopes_and_is_zero_across_resets():
     score_mode = LearnedReward(model, np.array([1.5, 1.0, 0.1], np.float32), 2, 3, mode="score")
     r = score_mode(FakeEnv(fake_record(2, np.array([1, 1]), rng)))
     np.testing.assert_allclose(r, score_mode.last_sigma)  # the ablation: sigma(s_t) itself
+
+
+def test_a_fall_can_end_in_potential_zero_and_a_time_out_keeps_its_own():
+    rng = np.random.default_rng(2)
+    model = PreferenceScorer(ScorerConfig(**SMALL)).eval()
+    lambdas = np.array([1.5, 1.0, 0.1], np.float32)
+    records = [fake_record(2, np.array([t, t]), rng) for t in (1, 2, 3)]
+    for r in records:
+        r["done"][:], r["time_out"][:] = 0, 0
+    records[-1]["done"][:] = 1
+    records[-1]["time_out"][:] = [0, 1]  # env 0 falls on step 3, env 1 times out
+    got, sigmas = {}, {}
+    for terminal in ("state", "zero"):
+        reward = LearnedReward(model, lambdas, num_envs=2, interval=3, terminal_potential=terminal)
+        got[terminal] = np.array([reward(FakeEnv({k: v.copy() for k, v in r.items()})) for r in records])
+        sigmas[terminal] = reward.last_sigma.copy()
+    state, zero = got["state"], got["zero"]
+    np.testing.assert_allclose(state[:2], zero[:2])
+    # the fall: 0 - phi(s_2) instead of phi(s_3) - phi(s_2); the time-out keeps phi(s_3) - phi(s_2)
+    np.testing.assert_allclose(zero[2, 0], state[2, 0] - sigmas["state"][0], rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(zero[2, 1], state[2, 1], rtol=1e-6)
+    with pytest.raises(ConfigError):
+        LearnedReward(model, lambdas, num_envs=2, interval=3, terminal_potential="min")
 
 
 def test_live_features_sum_a_trailing_window_within_the_episode():
