@@ -188,3 +188,18 @@ def test_a_round_due_when_a_run_stopped_runs_before_ppo_goes_on(tmp_path):
     state = json.loads((run / "mapl_state.json").read_text())
     assert state == {"round": 1, "round_done": True, "iteration": 1, "last_update_iteration": 1}
     assert logged_iterations(run) == [0, 1, 2]
+
+
+def test_a_run_folder_from_before_the_critic_settings_resumes_as_it_was_started(tmp_path):
+    import yaml
+
+    run = tmp_path / "old"
+    assert main(["train", "--iterations", "1", "--out", str(run), *TINY, "--set", "mapl.privileged_critic=false",
+                 "--set", "mapl.terminal_potential=state"]) == 0  # fmt: skip
+    path = run / "config.yaml"
+    config = yaml.safe_load(path.read_text())
+    for key in ("privileged_critic", "value_baseline", "terminal_potential"):
+        del config["mapl"][key]  # what an older mapl wrote
+    path.write_text(yaml.safe_dump(config))
+    assert main(["train", "--resume", "--iterations", "1", "--out", str(run), "--no-progress"]) == 0
+    assert logged_iterations(run) == [0, 1]

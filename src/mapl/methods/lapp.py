@@ -18,6 +18,7 @@ LAPP_DEFAULTS: dict[str, Any] = {
     "query": "momq",  # one query for the single objective: the label is called "lapp"
     "pair_sampling": "random",
     "reward_mode": "score",
+    "privileged_critic": False,  # LAPP's critic sees the env's observations only
     "max_training_pairs": 500,
     "scorer_train": {"label_noise": 0.1},
 }

@@ -63,7 +63,7 @@ class MaplConfig:
     initial_trajectories: int = 1000  # L
     initial_pairs: int = 500
     initial_labels: str | None = None  # a label store whose labelled pairs are the initial round (docs/ui.md)
-    update_every: int = 100  # T_P, in PPO iterations
+    update_every: int = 50  # T_P, in PPO iterations (the paper: 100; docs/mapl.md measures both)
     pairs_per_update: int = 500
     max_training_pairs: int = 1000  # the scorer trains on the newest labelled pairs
     label_falls: bool = False  # falls in an episode's first H steps become padded trajectories too
@@ -72,17 +72,22 @@ class MaplConfig:
     scorer_update: str = "retrain"  # or "finetune"
     reward_mode: str = "potential"  # or "score" (the paper's ablation)
     reward_scale: float = 1.0
-    privileged_critic: bool = False  # the critic also sees the scorer's inputs, head scores and sigma
-    value_baseline: str = "none"  # "potential": V(s) = W(s) - sigma(s) (rewards/value_baseline.py)
-    terminal_potential: str = "state"  # "zero": a fall ends in potential 0 (rewards/potential.py)
+    privileged_critic: bool = True  # the critic also sees the scorer's inputs, head scores and sigma
+    # "potential": V(s) = W(s) - sigma(s) (rewards/value_baseline.py); "auto": that with the potential reward and
+    # the privileged critic, "none" otherwise
+    value_baseline: str = "auto"
+    terminal_potential: str = "zero"  # "zero": a fall ends in potential 0 (rewards/potential.py); "state": sigma(s_T)
     scorer: dict[str, Any] = field(default_factory=dict)  # ScorerConfig overrides
     scorer_train: dict[str, Any] = field(default_factory=dict)  # ScorerTrainConfig overrides
 
     def __post_init__(self) -> None:
         if self.pair_sampling not in ("matched", "random"):
             raise ConfigError(f"pair_sampling must be 'matched' or 'random', got {self.pair_sampling!r}")
-        if self.value_baseline not in ("none", "potential"):
-            raise ConfigError(f"value_baseline must be 'none' or 'potential', got {self.value_baseline!r}")
+        if self.value_baseline not in ("auto", "none", "potential"):
+            raise ConfigError(f"value_baseline must be 'auto', 'none' or 'potential', got {self.value_baseline!r}")
+        if self.value_baseline == "auto":
+            usable = self.privileged_critic and self.reward_mode == "potential"
+            self.value_baseline = "potential" if usable else "none"
         if self.value_baseline == "potential" and not (self.privileged_critic and self.reward_mode == "potential"):
             raise ConfigError("mapl.value_baseline=potential needs mapl.privileged_critic=true, reward_mode potential")
         if self.terminal_potential not in ("state", "zero"):
@@ -105,8 +110,8 @@ def run_size_defaults(num_envs: int) -> dict[str, int]:
     return {"initial_trajectories": trajectories, "initial_pairs": max(1, min(500, trajectories // 2))}
 
 
-#: CPU-sized scorer for ``--preset cpu``: the paper's depth and heads at half the width (docs/benchmarks.md).
-CPU_SCORER = {"embed_dim": 128, "ff_dim": 256}
+#: What a run folder written before these settings existed ran with (its config.yaml lacks them).
+LEGACY_SETTINGS: dict[str, Any] = {"privileged_critic": False, "value_baseline": "none", "terminal_potential": "state"}
 
 
 class MaplLoop:
@@ -404,7 +409,7 @@ def privileged_critic_width(config: dict[str, Any]) -> int:
     data = config.get("mapl") or {}
     if not data.get("privileged_critic"):
         return 0
-    cfg = mapl_config_from_dict(data)
+    cfg = stored_mapl_config(data)
     objectives = load_objectives(cfg.objectives, cfg.objective_files, cfg.objective_params)
     return critic_width(sum(len(q.outputs) for q in build_queries(cfg.query, objectives)))
 
@@ -422,3 +427,8 @@ def load_scorer(path: Path) -> PreferenceScorer:
 
 def mapl_config_from_dict(data: dict[str, Any] | None) -> MaplConfig:
     return config_from_dict(MaplConfig, data, "mapl")
+
+
+def stored_mapl_config(data: dict[str, Any] | None) -> MaplConfig:
+    """The settings of a run's config.yaml: a key it lacks is what that run was started with, not today's default."""
+    return mapl_config_from_dict({**LEGACY_SETTINGS, **(data or {})})

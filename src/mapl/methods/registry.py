@@ -45,9 +45,9 @@ class ExpertMethod:
 
 
 def _mapl(trainer, config: dict[str, Any], resume: bool, progress: bool) -> Method:
-    from mapl.methods.mapl import MaplLoop, mapl_config_from_dict
+    from mapl.methods.mapl import MaplLoop, stored_mapl_config
 
-    return MaplLoop(trainer, mapl_config_from_dict(config.get("mapl")), resume=resume, progress=progress)
+    return MaplLoop(trainer, stored_mapl_config(config.get("mapl")), resume=resume, progress=progress)
 
 
 def _llm_reward(trainer, config: dict[str, Any], resume: bool, progress: bool) -> Method:

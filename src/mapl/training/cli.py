@@ -188,12 +188,10 @@ def build_mapl_config(args: argparse.Namespace, overrides: dict[str, Any], num_e
     from dataclasses import asdict
 
     from mapl.methods.lapp import LAPP_DEFAULTS
-    from mapl.methods.mapl import CPU_SCORER, mapl_config_from_dict, run_size_defaults
+    from mapl.methods.mapl import mapl_config_from_dict, run_size_defaults
     from mapl.prefs.cli import _key_values
 
     data: dict[str, Any] = run_size_defaults(num_envs)
-    if args.preset == "cpu":
-        data["scorer"] = dict(CPU_SCORER)
     if args.method == "lapp":
         data = deep_merge(data, LAPP_DEFAULTS)
     data = deep_merge(data, overrides)
