@@ -31,8 +31,12 @@ def test_the_baseline_needs_the_privileged_critic_and_the_potential_reward():
     assert mapl_config_from_dict({}).value_baseline == "potential"  # "auto" with the shipped defaults
     assert mapl_config_from_dict({"reward_mode": "score"}).value_baseline == "none"
     assert mapl_config_from_dict({"privileged_critic": False}).value_baseline == "none"
-    for bad in ({"privileged_critic": False, "value_baseline": "potential"}, {"privileged_critic": True, "value_baseline": "potential",
-                                                  "reward_mode": "score"}, {"value_baseline": "yes"}):  # fmt: skip
+    bad_settings = (
+        {"privileged_critic": False, "value_baseline": "potential"},
+        {"privileged_critic": True, "value_baseline": "potential", "reward_mode": "score"},
+        {"value_baseline": "yes"},
+    )
+    for bad in bad_settings:
         with pytest.raises(ConfigError):
             mapl_config_from_dict(bad)
 
