@@ -17,13 +17,13 @@ def test_the_critic_is_its_network_minus_the_scaled_potential_column():
     torch.manual_seed(0)
     obs = TensorDict({"policy": torch.randn(5, 4), "critic": torch.randn(5, 7)}, batch_size=[5])
     groups = {"actor": ["policy"], "critic": ["critic"]}
-    critic = PotentialBaselineCritic(obs, groups, "critic", 1, hidden_dims=[8], potential_scale=0.5)
-    plain = critic.mlp(obs["critic"])
+    critic = PotentialBaselineCritic(obs, groups, "critic", 1, hidden_dims=[8], potential_scale=0.5, residual_scale=0.1)
+    plain = 0.1 * critic.mlp(obs["critic"])
     expected = plain - 0.5 * obs["critic"][:, CRITIC_SIGMA_COLUMN : CRITIC_SIGMA_COLUMN + 1]
     torch.testing.assert_close(critic(obs), expected)
     shifted = obs.clone()
     shifted["critic"][:, CRITIC_SIGMA_COLUMN] += 2.0  # the network sees the column too; the baseline moves by 1
-    torch.testing.assert_close(critic(shifted) - critic.mlp(shifted["critic"]), expected - plain - 1.0)
+    torch.testing.assert_close(critic(shifted) - 0.1 * critic.mlp(shifted["critic"]), expected - plain - 1.0)
 
 
 def test_the_baseline_needs_the_privileged_critic_and_the_potential_reward():

@@ -176,7 +176,9 @@ def build_run_config(args: argparse.Namespace) -> dict[str, Any]:
             from mapl.rewards.value_baseline import CLASS_NAME
 
             critic = config["train"]["critic"]
-            critic.update(class_name=CLASS_NAME, potential_scale=float(config["mapl"]["reward_scale"]))
+            residual = 1.0 - float(config["train"]["algorithm"]["gamma"])  # W at the direct score's scale
+            critic.update(class_name=CLASS_NAME, potential_scale=float(config["mapl"]["reward_scale"]),
+                          residual_scale=residual)  # fmt: skip
     if args.method == "llm-reward":
         config["llm_reward"] = build_llm_reward_config(args, deep_merge(file_cfg["llm_reward"], cli_cfg["llm_reward"]))
     return config
