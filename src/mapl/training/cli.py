@@ -176,7 +176,7 @@ def build_run_config(args: argparse.Namespace) -> dict[str, Any]:
             from mapl.rewards.value_baseline import CLASS_NAME
 
             critic = config["train"]["critic"]
-            residual = 1.0 - float(config["train"]["algorithm"]["gamma"])  # W at the direct score's scale
+            residual = round(1.0 - float(config["train"]["algorithm"]["gamma"]), 12)  # W at the direct score's scale
             critic.update(class_name=CLASS_NAME, potential_scale=float(config["mapl"]["reward_scale"]),
                           residual_scale=residual)  # fmt: skip
     if args.method == "llm-reward":
