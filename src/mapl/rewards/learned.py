@@ -5,7 +5,8 @@ over the states of the trajectory buffer, so lambda is the relative weight of ea
 r_t = sigma(s_t) - sigma(s_{t-1}).
 
 Episode boundaries (``potential.PotentialDifference``): the first step of every episode gets r = 0, and so
-does the step after a scorer swap. With ``mode="score"`` (the paper's ablation) r_t = sigma(s_t).
+does the step after a scorer swap; with ``terminal_potential="zero"`` a fall ends in potential 0 (a time-out
+keeps sigma(s_T): the episode was cut, not ended). With ``mode="score"`` (the paper's ablation) r_t = sigma(s_t).
 
 The reward replaces the env's reward completely; the env still computes and logs the expert terms.
 """
