@@ -235,3 +235,21 @@ def test_offline_and_online_features_give_the_same_state_vectors_on_one_rollout(
             compared += 1
     assert compared >= 4 * 2 * 6
     env.close()
+
+
+def test_critic_boundaries_telescope_with_the_potentials_the_critic_sees():
+    from mapl.rewards.potential import PotentialDifference
+
+    diff = PotentialDifference(2, boundary="critic", gamma=0.9)
+    steps = np.array([1, 1])
+    first = diff(np.array([2.0, 3.0]), steps)
+    np.testing.assert_allclose(first, [2.0, 3.0])  # a reset state has potential 0 (its critic column is 0)
+    diff.restart()
+    swapped = diff(np.array([5.0, 1.0]), steps + 1)
+    np.testing.assert_allclose(swapped, [3.0, -2.0])  # across a swap: the difference to what the critic saw
+    cut = diff(np.array([6.0, 0.0]), steps + 2, absorbing=np.array([False, True]), time_out=np.array([True, False]))
+    np.testing.assert_allclose(cut, [0.1 * 1.0, -1.0])  # time-out: (1 - gamma) x the difference; a fall: -phi
+    paper = PotentialDifference(1)
+    assert paper(np.array([2.0]), np.array([1]))[0] == 0.0
+    with pytest.raises(ValueError):
+        PotentialDifference(1, boundary="other")

@@ -52,6 +52,8 @@ class LearnedReward:
         mode: str = "potential",
         scale: float = 1.0,
         terminal_potential: str = "state",
+        boundary: str = "paper",
+        gamma: float = 0.99,
     ):
         if mode not in ("potential", "score"):
             raise ConfigError(f"learned reward mode must be 'potential' or 'score', got {mode!r}")
@@ -63,7 +65,7 @@ class LearnedReward:
         self.mode = mode
         self.scale = scale
         self.features = LiveStateFeatures(num_envs, interval)
-        self.difference = PotentialDifference(num_envs)
+        self.difference = PotentialDifference(num_envs, boundary, gamma)
         self.last_heads = np.zeros((num_envs, len(lambdas)), dtype=np.float32)
         self.last_sigma = np.zeros(num_envs, dtype=np.float64)
         self.last_states = np.zeros((num_envs, self.features.out.shape[1]), dtype=np.float32)
@@ -89,10 +91,11 @@ class LearnedReward:
         if self.mode == "score":
             reward = sigma
         else:
+            time_out = np.asarray(record["time_out"], bool)
             absorbing = None
             if self.terminal_potential == "zero":
-                absorbing = np.asarray(record["done"], bool) & ~np.asarray(record["time_out"], bool)
-            reward = self.difference(sigma, record["episode_step"], absorbing)
+                absorbing = np.asarray(record["done"], bool) & ~time_out
+            reward = self.difference(sigma, record["episode_step"], absorbing, time_out)
         return reward * self.scale
 
     def critic_inputs(self, dones: np.ndarray) -> np.ndarray:
