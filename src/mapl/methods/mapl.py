@@ -331,8 +331,9 @@ class MaplLoop:
             # with the potential as the critic's baseline, the rewards telescope with the potentials it sees
             boundary = "critic" if self.cfg.value_baseline == "potential" else "paper"
             gamma = float(self.trainer.config["train"]["algorithm"]["gamma"])
-            self.reward = LearnedReward(self.scorer, self.lambdas, self.env.num_envs, interval, self.cfg.reward_mode,
-                                        self.cfg.reward_scale, self.cfg.terminal_potential, boundary, gamma)  # fmt: skip
+            cfg = self.cfg
+            self.reward = LearnedReward(self.scorer, self.lambdas, self.env.num_envs, interval, cfg.reward_mode,
+                                        cfg.reward_scale, cfg.terminal_potential, boundary, gamma)  # fmt: skip
             self.env.reward = self.reward
             if self.cfg.privileged_critic:
                 self.env.critic_inputs = self.reward.critic_inputs
