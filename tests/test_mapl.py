@@ -83,8 +83,10 @@ def test_mapl_run_schedules_scorer_updates_and_resumes(tmp_path):
 
 def test_a_privileged_critic_run_trains_resumes_and_evaluates_on_a_bare_env(tmp_path):
     run = tmp_path / "priv"
-    flags = [*TINY, "--set", "mapl.privileged_critic=true"]
+    flags = [*TINY, "--set", "mapl.privileged_critic=true", "--reward-mode", "potential"]
     assert main(["train", "--iterations", "2", "--out", str(run), *flags]) == 0
+    assert "value_baseline: potential" in (run / "config.yaml").read_text()
+    assert "PotentialBaselineCritic" in (run / "config.yaml").read_text()
     ckpt = torch.load(run / "checkpoints" / "latest.pt", weights_only=True)
     actor_in = next(v for v in ckpt["actor_state_dict"].values() if v.ndim == 2).shape[1]
     critic_in = next(v for v in ckpt["critic_state_dict"].values() if v.ndim == 2).shape[1]

@@ -18,7 +18,7 @@ LAPP_DEFAULTS: dict[str, Any] = {
     "query": "momq",  # one query for the single objective: the label is called "lapp"
     "pair_sampling": "random",
     "reward_mode": "score",
-    "privileged_critic": False,  # LAPP's critic sees the env's observations only
+    "update_every": 100,  # as measured (docs/benchmarks.md); MAPL's own default is 50
     "max_training_pairs": 500,
     "scorer_train": {"label_noise": 0.1},
 }

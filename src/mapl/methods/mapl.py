@@ -70,13 +70,13 @@ class MaplConfig:
     pair_sampling: str = "matched"  # "matched": partners with similar commands; "random": any two trajectories
     match_neighbours: int = 10
     scorer_update: str = "retrain"  # or "finetune"
-    reward_mode: str = "potential"  # or "score" (the paper's ablation)
+    reward_mode: str = "score"  # "potential" is the paper's r_t = sigma(s_t) - sigma(s_{t-1}) (docs/mapl.md)
     reward_scale: float = 1.0
-    privileged_critic: bool = True  # the critic also sees the scorer's inputs, head scores and sigma
+    privileged_critic: bool = False  # the critic also sees the scorer's inputs, head scores and sigma
     # "potential": V(s) = W(s) - sigma(s) (rewards/value_baseline.py); "auto": that with the potential reward and
     # the privileged critic, "none" otherwise
     value_baseline: str = "auto"
-    terminal_potential: str = "zero"  # "zero": a fall ends in potential 0 (rewards/potential.py); "state": sigma(s_T)
+    terminal_potential: str = "state"  # "zero": a fall ends in potential 0 (rewards/potential.py); "state": sigma(s_T)
     scorer: dict[str, Any] = field(default_factory=dict)  # ScorerConfig overrides
     scorer_train: dict[str, Any] = field(default_factory=dict)  # ScorerTrainConfig overrides
 
@@ -109,6 +109,9 @@ def run_size_defaults(num_envs: int) -> dict[str, int]:
     trajectories = max(2, min(1000, 4 * int(num_envs)))
     return {"initial_trajectories": trajectories, "initial_pairs": max(1, min(500, trajectories // 2))}
 
+
+#: CPU-sized scorer for ``--preset cpu``: the paper's depth and heads at half the width (docs/benchmarks.md).
+CPU_SCORER = {"embed_dim": 128, "ff_dim": 256}
 
 #: What a run folder written before these settings existed ran with (its config.yaml lacks them).
 LEGACY_SETTINGS: dict[str, Any] = {"privileged_critic": False, "value_baseline": "none", "terminal_potential": "state"}

@@ -95,7 +95,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--reward-mode",
         choices=("potential", "score"),
         default=None,
-        help="potential: r_t = f(s_t) - f(s_{t-1}) (MAPL's default); score: r_t = f(s_t) (LAPP's and llm-reward's)",
+        help="score: r_t = f(s_t) (the default of every method: docs/mapl.md measures why); potential: the paper's "
+        "r_t = f(s_t) - f(s_{t-1})",
     )
     c = p.add_argument_group("LLM Reward (--method llm-reward; every field also as --set llm_reward.KEY=VALUE)")
     c.add_argument(
@@ -190,10 +191,12 @@ def build_mapl_config(args: argparse.Namespace, overrides: dict[str, Any], num_e
     from dataclasses import asdict
 
     from mapl.methods.lapp import LAPP_DEFAULTS
-    from mapl.methods.mapl import mapl_config_from_dict, run_size_defaults
+    from mapl.methods.mapl import CPU_SCORER, mapl_config_from_dict, run_size_defaults
     from mapl.prefs.cli import _key_values
 
     data: dict[str, Any] = run_size_defaults(num_envs)
+    if args.preset == "cpu":
+        data["scorer"] = dict(CPU_SCORER)
     if args.method == "lapp":
         data = deep_merge(data, LAPP_DEFAULTS)
     data = deep_merge(data, overrides)
