@@ -6,7 +6,8 @@
         --pairs mapl:default:score mapl:paper-plain-critic:score-tp100 lapp:potential:default
 
 Per (method, setting): seeds, env steps, linear tracking over the last ``--window`` iterations (the
-difficulty-weighted one off the plane) as mean +- standard error over seeds, its ratio to the expert's default,
+difficulty-weighted one off the plane; for runs stopped early, the last ones they have: compare those with
+``--at``) as mean +- standard error over seeds, its ratio to the expert's default,
 the first env steps at which the smoothed tracking reaches 0.7, and, where the run logged them, the mean
 explained variance of the critic and the mean value loss. ``--fig6`` draws each pair WITH:WITHOUT the potential
 difference, solid and dashed.
@@ -49,7 +50,9 @@ def metric(terrain: str) -> str:
     return "lin_vel_tracking" if terrain == "plane" else "lin_vel_tracking_weighted"
 
 
-def summarise(runs: list[dict[str, np.ndarray]], terrain: str, window: int, threshold: float = 0.7) -> dict:
+def summarise(
+    runs: list[dict[str, np.ndarray]], terrain: str, window: int, threshold: float = 0.7, at: tuple[int, ...] = ()
+) -> dict:
     key = metric(terrain)
     finals = np.array([m[key][-window:].mean() for m in runs])
     reach = []
@@ -65,6 +68,9 @@ def summarise(runs: list[dict[str, np.ndarray]], terrain: str, window: int, thre
         "reached_0.7": int(np.sum(~np.isnan(reach))),
         "base_height": float(np.mean([m["base_height"][-window:].mean() for m in runs])),
     }
+    for it in at:
+        values = [m[key][max(0, it - 9) : it + 1].mean() for m in runs if len(m[key]) > it]
+        out[f"at_{it}"] = float(np.mean(values)) if values else float("nan")
     for name in ("explained_variance", "value_loss"):
         if all(name in m and not np.isnan(m[name]).all() for m in runs):
             out[f"mean_{name}"] = float(np.mean([np.nanmean(m[name]) for m in runs]))
@@ -126,12 +132,17 @@ def main() -> None:
     parser.add_argument("--terrain", default="plane")
     parser.add_argument("--rows", nargs="*", default=None, help="METHOD:SETTING to show (default: all)")
     parser.add_argument("--window", type=int, default=20)
+    parser.add_argument("--at", type=int, nargs="*", default=[], help="also the mean of the 10 iterations ending here")
     parser.add_argument("--fig6", type=Path, default=None)
     parser.add_argument("--pairs", nargs="*", default=[], help="METHOD:WITH_PD_SETTING:WITHOUT_PD_SETTING")
     args = parser.parse_args()
     groups = grouped(read_index(), args.terrain)
     keys = [tuple(r.split(":", 1)) for r in args.rows] if args.rows else sorted(groups)
-    table = {f"{m}:{s}": summarise(groups[(m, s)], args.terrain, args.window) for m, s in keys if (m, s) in groups}
+    table = {
+        f"{m}:{s}": summarise(groups[(m, s)], args.terrain, args.window, at=tuple(args.at))
+        for m, s in keys
+        if (m, s) in groups
+    }
     expert = table.get("expert:default", {}).get("tracking")
     for row in table.values():
         row["ratio_to_expert"] = row["tracking"] / expert if expert else float("nan")

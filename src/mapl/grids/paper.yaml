@@ -39,8 +39,7 @@ experiments:
     methods: [mapl, lapp, llm-reward]
     seeds: [0, 1, 2, 3, 4]
     variants:
-      - {name: score, methods: [mapl], args: [--reward-mode, score]}
-      - {name: potential, methods: [lapp, llm-reward], args: [--reward-mode, potential]}
+      - {name: potential, methods: [mapl, lapp, llm-reward], args: [--reward-mode, potential]}
   lambda:
     methods: [mapl]
     terrains: [plane]

@@ -233,7 +233,9 @@ def velocity_error(sweep: SweepRuns, out: Path) -> list[str]:
 
 
 #: (method, variant that flips the potential difference, whether the base run uses it)
-POTENTIAL_PAIRS = (("mapl", "score", True), ("lapp", "potential", False), ("llm-reward", "potential", False))
+#: (method, the variant that flips the potential difference, whether the base run uses it): every method's
+#: default is the direct score, so each variant adds the potential difference.
+POTENTIAL_PAIRS = (("mapl", "potential", False), ("lapp", "potential", False), ("llm-reward", "potential", False))
 
 
 def potential_difference(sweep: SweepRuns, out: Path) -> list[str]:
