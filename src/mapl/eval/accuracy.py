@@ -22,6 +22,7 @@ from mapl.cli import non_negative_int, positive_int
 from mapl.errors import ConfigError, MaplError
 from mapl.eval import ranking
 from mapl.files import check_output_folder
+from mapl.help_format import DefaultsHelpFormatter
 from mapl.prefs.cli import add_teacher_arguments, teacher_settings
 from mapl.prefs.factory import make_teacher
 from mapl.prefs.labeler import LabelSettings
@@ -38,16 +39,6 @@ RULE_NOTE = (
 )
 
 
-class _DefaultsOnce(argparse.ArgumentDefaultsHelpFormatter):
-    """Adds "(default: ...)" once: not to help texts that say their default (the teacher options), nor "None"."""
-
-    def _get_help_string(self, action: argparse.Action) -> str:
-        text = action.help or ""
-        if "default" in text or action.default in (None, False, [], argparse.SUPPRESS):
-            return text
-        return super()._get_help_string(action)
-
-
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "accuracy",
@@ -58,7 +49,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "smoothness parts for MOSQ and MOMQ. Any teacher: the offline rule teacher by default, an LLM with "
             "--llm-base-url. Replies are cached in OUT/labels.sqlite, so a rerun costs nothing."
         ),
-        formatter_class=_DefaultsOnce,
+        formatter_class=DefaultsHelpFormatter,
     )
     p.add_argument("--pairs", type=positive_int, default=100, help="trajectory pairs")
     p.add_argument("--seed", type=int, default=0, help="env, policy, noise and pairing seed")

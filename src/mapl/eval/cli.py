@@ -11,6 +11,7 @@ import numpy as np
 from mapl.cli import non_negative_int, positive_int
 from mapl.errors import ConfigError
 from mapl.files import check_output_file
+from mapl.help_format import DefaultsHelpFormatter
 from mapl.run_folder import RunFolder
 
 
@@ -23,7 +24,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "velocity tracking rewards (exp kernel, sigma 0.25; difficulty-weighted on uneven terrains), the "
             "walking posture, and the forward-velocity error at fixed commands (20-step windows over 500 steps)."
         ),
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=DefaultsHelpFormatter,
     )
     p.add_argument("run_dir", type=Path, help="run folder (or a checkpoint file inside one)")
     p.add_argument("--checkpoint", type=Path, default=None, help="checkpoint file (default: the run's latest)")
@@ -42,7 +43,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "plot",
         help="learning curves of run folders (mean and standard error over seeds)",
         description="Plot a metric of metrics.csv for run folders; runs named NAME-sSEED are grouped by NAME.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=DefaultsHelpFormatter,
     )
     q.add_argument("run_dirs", type=Path, nargs="+")
     q.add_argument("--metric", default="lin_vel_tracking")

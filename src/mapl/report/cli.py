@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from mapl.help_format import DefaultsHelpFormatter
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
@@ -15,7 +17,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "(Fig. 3-8, PNG) and tables (final tracking, Table II ranking accuracy), each with the commands that "
             "produced it and the paper's result beside it. Runs that are missing are left out and said so."
         ),
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=DefaultsHelpFormatter,
     )
     p.add_argument("runs_dir", type=Path, help="the sweep's runs folder (holds sweep.json)")
     p.add_argument("--out", type=Path, default=None, help="output folder (default: RUNS_DIR/report)")

@@ -8,6 +8,7 @@ import shlex
 from pathlib import Path
 
 from mapl.cli import positive_int
+from mapl.help_format import DefaultsHelpFormatter
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -20,7 +21,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "sweep. Shipped grids: 'smoke' (every method and figure, tiny, for a laptop) and 'paper' (the "
             "paper's full grid, sized for GPUs or a cluster). Then: mapl report RUNS_DIR."
         ),
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=DefaultsHelpFormatter,
     )
     p.add_argument("grid", help="grid YAML file, or the name of a shipped grid (smoke, paper)")
     p.add_argument("--runs-dir", type=Path, default=None, help="output folder (default: the grid's runs_dir)")

@@ -13,6 +13,7 @@ import yaml
 from mapl.cli import non_negative_int, positive_int
 from mapl.errors import ConfigError, MaplError, typed_value
 from mapl.files import check_output_folder, read_text, read_yaml
+from mapl.help_format import DefaultsHelpFormatter
 from mapl.methods.registry import METHODS
 from mapl.run_folder import RunFolder
 from mapl.sim.config import TERRAINS
@@ -29,7 +30,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "Train a Go2 locomotion policy with RSL-RL PPO. The run folder gets config.yaml, TensorBoard logs, "
             "metrics.csv, train.log and checkpoints; --resume continues a run from its last finished iteration."
         ),
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=DefaultsHelpFormatter,
     )
     p.add_argument(
         "--method",

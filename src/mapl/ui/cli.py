@@ -8,6 +8,7 @@ from pathlib import Path
 
 from mapl.cli import non_negative_int
 from mapl.errors import ConfigError
+from mapl.help_format import DefaultsHelpFormatter
 from mapl.prefs.store import RUN_STORE_FILE
 
 
@@ -20,7 +21,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "votes and feature plots, a labelling mode (keys 1 / 2 / e / s) that adds your labels to the store as "
             "teacher 'human', and the agreement between teachers. Listens on 127.0.0.1 unless told otherwise."
         ),
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=DefaultsHelpFormatter,
     )
     p.add_argument("run", nargs="?", type=Path, help="run folder holding labels.sqlite")
     p.add_argument("--store", type=Path, help="a label store file (instead of RUN/labels.sqlite)")

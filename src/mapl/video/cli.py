@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 
 from mapl.cli import positive_int
+from mapl.help_format import DefaultsHelpFormatter
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -18,7 +19,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "velocity (0.2 s mean) drawn on every frame. Headless: MUJOCO_GL=egl (the default when unset) or "
             "osmesa; needs the system's EGL (Debian: libegl1 libgl1-mesa-dri) or OSMesa (libosmesa6)."
         ),
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=DefaultsHelpFormatter,
     )
     p.add_argument("run_dir", type=Path, help="run folder (or a checkpoint file inside one)")
     p.add_argument("--out", type=Path, default=None, help="MP4 output (default: RUN_DIR/walk.mp4)")
