@@ -127,12 +127,37 @@ def plot_fig6(groups, terrain: str, pairs: list[str], out: Path) -> None:
     fig.savefig(out, dpi=110)
 
 
+def markdown(table: dict[str, dict], at: list[int]) -> str:
+    """One row per METHOD:SETTING; a run shorter than the budget shows its last iterations as "partial"."""
+    head = ["method:setting", "seeds", *[f"at {it}" for it in at], "last 20 (mean +- s.e.)", "x expert",
+            "env steps to 0.7", "critic expl. var."]  # fmt: skip
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    full = max(row["env_steps"] for row in table.values())
+    for name, row in table.items():
+        last = f"{row['tracking']:.3f}" + (f" +- {row['tracking_se']:.3f}" if row["seeds"] > 1 else "")
+        if row["env_steps"] < full:
+            last = f"partial ({row['env_steps'] / 1e6:.1f} M steps)"
+        reach = "-"
+        if row["reached_0.7"]:
+            reach = f"{row['steps_to_0.7'] / 1e6:.1f} M ({row['reached_0.7']}/{row['seeds']})"
+        cells = [name, str(row["seeds"]), *[_num(row.get(f"at_{it}")) for it in at], last,
+                 _num(row["ratio_to_expert"], 2) if row["env_steps"] == full else "-", reach,
+                 _num(row.get("mean_explained_variance"), 2)]  # fmt: skip
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def _num(value: float | None, digits: int = 3) -> str:
+    return "-" if value is None or np.isnan(value) else f"{value:.{digits}f}"
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--terrain", default="plane")
     parser.add_argument("--rows", nargs="*", default=None, help="METHOD:SETTING to show (default: all)")
     parser.add_argument("--window", type=int, default=20)
     parser.add_argument("--at", type=int, nargs="*", default=[], help="also the mean of the 10 iterations ending here")
+    parser.add_argument("--markdown", action="store_true", help="a Markdown table instead of JSON")
     parser.add_argument("--fig6", type=Path, default=None)
     parser.add_argument("--pairs", nargs="*", default=[], help="METHOD:WITH_PD_SETTING:WITHOUT_PD_SETTING")
     args = parser.parse_args()
@@ -146,7 +171,7 @@ def main() -> None:
     expert = table.get("expert:default", {}).get("tracking")
     for row in table.values():
         row["ratio_to_expert"] = row["tracking"] / expert if expert else float("nan")
-    print(json.dumps(table, indent=1))
+    print(markdown(table, args.at) if args.markdown else json.dumps(table, indent=1))
     if args.fig6:
         plot_fig6(groups, args.terrain, args.pairs, args.fig6)
         print(f"written to {args.fig6}")
