@@ -101,7 +101,8 @@ class LearnedReward:
     def critic_inputs(self, dones: np.ndarray) -> np.ndarray:
         """What the reward was computed from, for a privileged critic: the scorer's standardised inputs, the
         normalised head scores, sigma and a reset flag (N, critic_width(K)). An env that has just been reset
-        observes a new state the scores do not describe: zeros, flag 1 (its next reward is 0 anyway)."""
+        observes a new state the scores do not describe: zeros, flag 1 (potential 0, as ``boundary="critic"``
+        assumes). Call after ``__call__`` in the same step: ``last_states`` is the feature buffer it reuses."""
         mean, std = self.scorer.feature_mean.numpy(), self.scorer.feature_std.numpy()
         columns = np.concatenate(
             [(self.last_states - mean) / std, self.last_heads, self.last_sigma[:, None], np.zeros((len(dones), 1))],
