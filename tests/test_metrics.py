@@ -6,8 +6,9 @@ import types
 
 import numpy as np
 import pytest
+import torch
 
-from mapl.eval.metrics import POSTURE_TARGET_HEIGHT, posture_samples, velocity_error_sweep
+from mapl.eval.metrics import POSTURE_TARGET_HEIGHT, posture_samples, terrain_level_success, velocity_error_sweep
 from mapl.eval.plots import moving_average
 from mapl.report.figures import mean_se, smoothing_window
 from mapl.rewards.expert import tracking_ang_vel, tracking_lin_vel
@@ -84,6 +85,43 @@ def test_posture_samples_are_taken_at_the_chosen_random_steps():
     assert len(set(steps)) == 20 and steps.min() >= 1 and steps.max() <= 200
     np.testing.assert_allclose(out["height_offset"][::16], 0.30 + 0.001 * steps - POSTURE_TARGET_HEIGHT, atol=1e-5)
     assert out["pitch"][:16] == list(range(16))
+
+
+class LevelEnv:
+    """Env k falls at step ``fall_at[k]`` (0: never) once its level is at least k; tracking 1 on level 0, else
+    0.5; every episode times out after ``length`` steps, and a fallen env stands up again at once."""
+
+    def __init__(self, fall_at=(0, 5, 0), length=10):
+        self.num_envs, self.fall_at, self.length = len(fall_at), np.array(fall_at), length
+        self.levels_seen, self.metrics = [], {}
+
+    def reset_to_level(self, level):
+        self.level, self.t = level, np.zeros(self.num_envs, dtype=int)
+        self.levels_seen.append(level)
+
+    def step(self, actions):
+        self.t += 1
+        kernel = np.full(self.num_envs, 1.0 if self.level == 0 else 0.5)
+        self.metrics = {"lin_vel_tracking": kernel, "ang_vel_tracking": kernel / 2}
+        hard = np.arange(self.num_envs) <= self.level
+        fell = hard & (self.fall_at > 0) & (self.t % np.maximum(self.fall_at, 1) == 0)
+        time_out = self.t >= self.length
+        self.t[fell | time_out] = 0
+        done = torch.from_numpy(fell | time_out)
+        return None, None, done, {"time_outs": torch.from_numpy(time_out & ~fell)}
+
+
+def test_level_success_counts_first_episode_falls_and_tracking_while_up():
+    env = LevelEnv(fall_at=(0, 4, 0, 20), length=10)
+    rows = terrain_level_success(env, lambda obs: None, [0, 1, 3], steps=10)
+    assert env.levels_seen == [0, 1, 3]
+    assert [r["level"] for r in rows] == [0, 1, 3]
+    assert rows[0]["success"] == 1.0 and rows[0]["lin_vel_tracking"] == pytest.approx(1.0)
+    # level 1: env 1 falls at step 4 (its re-fall at step 8 after the reset is not counted again)
+    assert rows[1]["success"] == pytest.approx(3 / 4)
+    assert rows[1]["lin_vel_tracking"] == pytest.approx(0.5) and rows[1]["ang_vel_tracking"] == pytest.approx(0.25)
+    # level 3: env 3 would fall at step 20, after the 10-step episode timed out: success
+    assert rows[2]["success"] == pytest.approx(3 / 4)
 
 
 def test_learning_curve_smoothing_and_standard_error():

@@ -23,11 +23,13 @@ def sweep_dir(tmp_path_factory):
         "common": [a for a in TINY_PPO if a != "--no-progress"],
         "method_args": {"mapl": MAPL_ARGS, "lapp": MAPL_ARGS,
                         "llm-reward": ["--reward-code", "{examples}/reward_code_example.py"]},
-        "eval": {"num_envs": 4, "steps": 20, "commands": [0.5, 1.0], "posture_envs": 4, "posture_samples": 3},
+        "eval": {"num_envs": 4, "steps": 20, "commands": [0.5, 1.0], "posture_envs": 4, "posture_samples": 3,
+                 "levels": [0, 9], "level_seconds": 0.4},
         "jobs": {"accuracy": {"command": ["accuracy", "--pairs", "8", "--num-envs", "32", "--no-progress"],
                               "creates": "accuracy.json"}},
         "experiments": {
             "main": {"methods": ["expert", "mapl", "lapp", "llm-reward"], "terrains": ["plane"], "seeds": [0]},
+            "rough": {"methods": ["expert"], "terrains": ["stairs"], "seeds": [0]},
             "ablation": {"methods": ["mapl"], "variants": [{"name": "vel", "args": ["--objectives", "velocity"]},
                                                           {"name": "votes-1", "args": ["--votes", "1"]}]},
             "potential": {"methods": ["mapl"],
@@ -59,6 +61,7 @@ def test_report_has_every_figure_and_table_as_valid_pngs(sweep_dir):
     assert "mapl sweep" in report and f"mapl report {sweep_dir}" in report
     assert "not** LLM results" in report  # the rule teacher's numbers are labelled as such
     assert "Not produced" not in report
+    assert "## Fixed terrain levels" in report and "| stairs | Expert | 1 | " in report and "| level 9 |" in report
 
 
 def test_report_refuses_a_folder_without_a_sweep(tmp_path, capsys):

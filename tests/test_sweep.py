@@ -67,6 +67,11 @@ def test_shipped_grids_cover_every_method_terrain_and_figure():
         assert set(grid.experiments) == {"main", "ablation", "potential", "lambda"}
         assert "accuracy" in grid.jobs and grid.eval is not None
     assert len(load_grid("paper").runs) > len(load_grid("smoke").runs) // 2
+    cpu = load_grid("cpu")  # the main result at CPU scale: shipped defaults only, no variants
+    assert {(r.method, r.terrain) for r in cpu.runs} == {
+        (m, t) for m in ("expert", "mapl", "lapp", "llm-reward") for t in ("plane", "waves", "stairs", "obstacles")
+    }
+    assert {r.variant for r in cpu.runs} == {""} and cpu.iterations == 400 and cpu.eval["levels"] == [0, 3, 6, 9]
 
 
 def test_sweep_runs_skips_finished_runs_and_resumes_to_a_longer_budget(tmp_path):

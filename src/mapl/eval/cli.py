@@ -35,6 +35,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--commands", default="0.4,0.5,0.6,0.7,0.8,0.9,1.0", help="forward commands (m/s), comma list")
     p.add_argument("--posture-envs", type=non_negative_int, default=16, help="envs of the posture sample (0: none)")
     p.add_argument("--posture-samples", type=positive_int, default=20, help="random steps sampled per posture env")
+    p.add_argument(
+        "--levels",
+        default="0,3,6,9",
+        help="uneven terrains: fixed terrain levels for the success table, comma list ('none': skip)",
+    )
+    p.add_argument(
+        "--level-seconds", type=float, default=20.0, help="length of each level's rollout (success: no fall in it)"
+    )
     p.add_argument("--seed", type=int, default=1234)
     p.add_argument("--out", type=Path, default=None, help="JSON output (default: RUN_DIR/eval.json)")
     p.set_defaults(func=run_eval)
@@ -67,7 +75,7 @@ def run_plot(args: argparse.Namespace) -> int:
 def run_eval(args: argparse.Namespace) -> int:
     import torch
 
-    from mapl.eval.metrics import posture_samples, tracking_rewards, velocity_error_sweep
+    from mapl.eval.metrics import posture_samples, terrain_level_success, tracking_rewards, velocity_error_sweep
     from mapl.sim.locomotion import LocomotionEnv
     from mapl.training import run_dir as rd
     from mapl.training.checkpoints import load_inference_policy, read_checkpoint, resolve_checkpoint
@@ -82,14 +90,21 @@ def run_eval(args: argparse.Namespace) -> int:
         raise ConfigError(f"--commands must be a comma-separated list of numbers, got {args.commands!r}") from None
     if args.steps < 20:
         raise ConfigError("--steps must be >= 20")
+    levels = parse_levels(args.levels)
+    if not args.level_seconds > 0:
+        raise ConfigError(f"--level-seconds must be positive, got {args.level_seconds}")
     out = check_output_file(args.out or run / "eval.json", "--out")
     config = rd.load_config(run)
     read_checkpoint(ckpt)
     env_dict = dict(config["env"], num_envs=args.num_envs)
     env_dict["domain_rand"] = dict(env_dict.get("domain_rand", {}), push_robots=False)
-    env = LocomotionEnv(rd.env_config_from_dict(env_dict), seed=args.seed, device=config.get("device", "cpu"))
+    device = config.get("device", "cpu")
+    env = LocomotionEnv(rd.env_config_from_dict(env_dict), seed=args.seed, device=device)
     torch.manual_seed(args.seed)
     policy = load_inference_policy(ckpt, env)
+    rows = env.cfg.terrain_grid.num_rows
+    if levels and env.terrain is not None and max(levels) >= rows:
+        raise ConfigError(f"--levels must lie in 0..{rows - 1} for this terrain, got {max(levels)}")
     result = {
         "run_dir": str(run),
         "checkpoint": str(ckpt),
@@ -100,17 +115,35 @@ def run_eval(args: argparse.Namespace) -> int:
     }
     if args.posture_envs > 0:
         env_dict["num_envs"] = args.posture_envs
-        posture_env = LocomotionEnv(
-            rd.env_config_from_dict(env_dict), seed=args.seed + 1, device=config.get("device", "cpu")
-        )
+        posture_env = LocomotionEnv(rd.env_config_from_dict(env_dict), seed=args.seed + 1, device=device)
         posture_policy = load_inference_policy(ckpt, posture_env)
         steps = max(args.steps // 2, args.posture_samples)
         result["posture"] = posture_samples(posture_env, posture_policy, args.posture_samples, steps, args.seed)
+    if levels and env.terrain is not None:
+        env_dict.update(num_envs=args.num_envs, curriculum=False)
+        level_env = LocomotionEnv(rd.env_config_from_dict(env_dict), seed=args.seed + 2, device=device)
+        level_policy = load_inference_policy(ckpt, level_env)
+        steps = max(1, round(args.level_seconds / level_env.cfg.policy_dt))
+        result["levels"] = terrain_level_success(level_env, level_policy, levels, steps)
+        result["level_seconds"] = args.level_seconds
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=2))
     print(format_table(result))
     print(f"written to {out}")
     return 0
+
+
+def parse_levels(text: str) -> list[int]:
+    """``--levels``: a comma list of non-negative integers, or 'none'."""
+    if text.strip().lower() in ("", "none"):
+        return []
+    try:
+        levels = [int(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise ConfigError(f"--levels must be a comma-separated list of integers or 'none', got {text!r}") from None
+    if any(v < 0 for v in levels):
+        raise ConfigError(f"--levels must be >= 0, got {text!r}")
+    return levels
 
 
 def format_table(result: dict) -> str:
@@ -124,4 +157,9 @@ def format_table(result: dict) -> str:
         )
     mean_err = np.mean([r["abs_error_mean"] for r in result["velocity_error"]])
     lines.append(f"  mean forward-velocity error over the sweep: {mean_err:.3f} m/s")
+    if result.get("levels"):
+        lines += ["", f"  terrain level   success ({result['level_seconds']:g} s, no fall)   linear / angular tracking"]
+        for row in result["levels"]:
+            tracking = f"{row['lin_vel_tracking']:.3f} / {row['ang_vel_tracking']:.3f}"
+            lines.append(f"  {row['level']:13d} {row['success']:17.0%}   {tracking:>28s}")
     return "\n".join(lines)

@@ -80,6 +80,40 @@ def velocity_error_sweep(
     return rows
 
 
+def terrain_level_success(env: LocomotionEnv, policy: Policy, levels: list[int], steps: int) -> list[dict[str, float]]:
+    """Per fixed terrain level: the share of envs that do not fall within ``steps`` steps, and the tracking.
+
+    Every env is reset onto difficulty row ``level`` (keeping its column) under the env's random commands;
+    only each env's first episode counts. Tracking is the mean per-step kernel over the steps each env was
+    up (not difficulty-weighted: the level is fixed). Build ``env`` with the curriculum off.
+    """
+    rows = []
+    for level in levels:
+        obs = env.reset_to_level(int(level))
+        active = np.ones(env.num_envs, dtype=bool)  # still in its first episode
+        fell = np.zeros(env.num_envs, dtype=bool)
+        lin, ang, up_steps = (np.zeros(env.num_envs) for _ in range(3))
+        for _ in range(steps):
+            obs, _, dones, extras = env.step(policy(obs))
+            lin += np.where(active, env.metrics["lin_vel_tracking"], 0.0)
+            ang += np.where(active, env.metrics["ang_vel_tracking"], 0.0)
+            up_steps += active
+            done, time_out = dones.cpu().numpy(), extras["time_outs"].cpu().numpy()
+            fell |= active & done & ~time_out
+            active &= ~done
+            if not active.any():
+                break
+        rows.append(
+            {
+                "level": int(level),
+                "success": float(1.0 - fell.mean()),
+                "lin_vel_tracking": float(lin.sum() / up_steps.sum()),
+                "ang_vel_tracking": float(ang.sum() / up_steps.sum()),
+            }
+        )
+    return rows
+
+
 #: Reference height of the posture offsets: the stability objective's target base height (m).
 POSTURE_TARGET_HEIGHT = 0.34
 

@@ -140,8 +140,14 @@ def _finish(fig, axes, out: Path, ylabel: str, unit: tuple[str, float] = ("M", 1
     _plt().close(fig)
 
 
-def _per_terrain(sweep: SweepRuns, out: Path, terrains: list[str], draw: Callable[[Any, str], list[str]]) -> list[str]:
-    """One tracking-curve panel per terrain; ``draw(ax, terrain)`` adds the lines and returns the runs used."""
+def _per_terrain(
+    sweep: SweepRuns,
+    out: Path,
+    terrains: list[str],
+    draw: Callable[[Any, str], list[str]],
+    ylabel: str = "linear velocity tracking",
+) -> list[str]:
+    """One curve panel per terrain; ``draw(ax, terrain)`` adds the lines and returns the runs used."""
     if not terrains:
         return []
     fig, axes = _plt().subplots(1, len(terrains), figsize=(4.2 * len(terrains), 3.4), squeeze=False)
@@ -152,7 +158,7 @@ def _per_terrain(sweep: SweepRuns, out: Path, terrains: list[str], draw: Callabl
     if not used:
         _plt().close(fig)
         return []
-    _finish(fig, axes, out, "linear velocity tracking", sweep.step_unit)
+    _finish(fig, axes, out, ylabel, sweep.step_unit)
     return used
 
 
@@ -167,6 +173,19 @@ def training_curves(sweep: SweepRuns, out: Path) -> list[str]:
         return used
 
     return _per_terrain(sweep, out, sweep.terrains(), draw)
+
+
+def terrain_levels(sweep: SweepRuns, out: Path) -> list[str]:
+    """The curriculum: mean terrain level during training on each uneven terrain, one line per method."""
+
+    def draw(ax, terrain: str) -> list[str]:
+        used: list[str] = []
+        for method in METHOD_ORDER:
+            used += _curve(ax, sweep, sweep.select(method, terrain), "terrain_level", METHOD_LABEL[method],
+                           color=COLORS[method], linestyle="--" if method == "expert" else "-")  # fmt: skip
+        return used
+
+    return _per_terrain(sweep, out, [t for t in sweep.terrains() if t != "plane"], draw, "mean terrain level")
 
 
 ABLATION_PANELS = (

@@ -39,6 +39,7 @@ PAPER_CLAIMS = {
     "LAPP is biased away from the origin.",
     "fig8": "Large velocity and stability weights give high, similar returns; large smoothness weights give "
     "low returns (3 seeds).",
+    "levels": "The paper shows no curriculum curves; it trains on the same terrain curriculum for every method.",
 }
 
 FIGURES: tuple[tuple[str, str, str, Callable], ...] = (
@@ -48,6 +49,7 @@ FIGURES: tuple[tuple[str, str, str, Callable], ...] = (
     ("fig6", "Fig. 6: with and without the potential difference", "fig6_potential.png", F.potential_difference),
     ("fig7", "Fig. 7: height, roll and pitch", "fig7_posture.png", F.posture),
     ("fig8", "Fig. 8: lambda sensitivity", "fig8_lambda.png", F.lambda_sensitivity),
+    ("levels", "Terrain curriculum: mean terrain level during training", "terrain_levels.png", F.terrain_levels),
 )
 
 
@@ -111,6 +113,30 @@ def final_table(sweep: F.SweepRuns, fraction: float = 0.1) -> list[str]:
             cells.append(cell + f", n={len(finals)}")
         if any(c != "-" for c in cells):
             lines.append(f"| {F.METHOD_LABEL[method]} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def level_table(sweep: F.SweepRuns) -> list[str]:
+    """``mapl eval``'s fixed-level rollouts: success (no fall) and linear tracking per level, mean over seeds;
+    the columns are the levels every evaluated run has."""
+    groups = {}
+    for terrain in [t for t in sweep.terrains() if t != "plane"]:
+        for method in F.METHOD_ORDER:
+            evals = [ev for r in sweep.select(method, terrain) if (ev := sweep.evaluation(r)) and ev.get("levels")]
+            if evals:
+                groups[terrain, method] = evals
+    if not groups:
+        return []
+    levels = sorted(set.intersection(*[{row["level"] for row in ev["levels"]} for g in groups.values() for ev in g]))
+    lines = ["| terrain | method | seeds | " + " | ".join(f"level {v}" for v in levels) + " |",
+             "|---|---|---|" + "---|" * len(levels)]  # fmt: skip
+    for (terrain, method), evals in groups.items():
+        cells = []
+        for level in levels:
+            rows = [row for ev in evals for row in ev["levels"] if row["level"] == level]
+            success = np.mean([row["success"] for row in rows])
+            cells.append(f"{success:.0%} ({np.mean([row['lin_vel_tracking'] for row in rows]):.2f})")
+        lines.append(f"| {terrain} | {F.METHOD_LABEL[method]} | {len(evals)} | " + " | ".join(cells) + " |")
     return lines
 
 
@@ -179,6 +205,13 @@ def write_report(runs_dir: Path, out_dir: Path | None = None) -> Path:
             continue
         lines += [f"![{title}]({filename})", "", f"Paper: {PAPER_CLAIMS[key]}", "",
                   f"Runs ({len(used)}): " + ", ".join(f"`{u}`" for u in sorted(set(used))), ""]  # fmt: skip
+    levels = level_table(sweep)
+    if levels:
+        lines += ["## Fixed terrain levels (`mapl eval`)", "",
+                  "Share of robots that do not fall in one episode (20 s unless `--level-seconds` says otherwise) "
+                  "started on the given difficulty row under random commands, curriculum off; in brackets their "
+                  "linear tracking while up (not difficulty-weighted); mean over seeds.", "", *levels,
+                  ""]  # fmt: skip
     table, acc = accuracy_table(runs_dir)
     lines += ["## Table II: ranking accuracy", ""]
     if acc is None:

@@ -18,12 +18,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description=(
             "Run every training (then evaluation) of a grid file in its own run folder under the grid's runs_dir. "
             "Finished runs are skipped and interrupted ones resumed, so the same command continues a stopped "
-            "sweep. Shipped grids: 'smoke' (every method and figure, tiny, for a laptop) and 'paper' (the "
-            "paper's full grid, sized for GPUs or a cluster). Then: mapl report RUNS_DIR."
+            "sweep. Shipped grids: 'smoke' (every method and figure, tiny, for a laptop), 'cpu' (the main result "
+            "on four terrains at CPU scale, about 40 min a run on 2 cores) and 'paper' (the paper's full grid, "
+            "sized for GPUs or a cluster). Then: mapl report RUNS_DIR."
         ),
         formatter_class=DefaultsHelpFormatter,
     )
-    p.add_argument("grid", help="grid YAML file, or the name of a shipped grid (smoke, paper)")
+    p.add_argument("grid", help="grid YAML file, or the name of a shipped grid (smoke, cpu, paper)")
     p.add_argument("--runs-dir", type=Path, default=None, help="output folder (default: the grid's runs_dir)")
     p.add_argument("--threads", type=positive_int, default=1, help="CPU threads per run")
     p.add_argument("--jobs", type=positive_int, default=None, help="runs at a time locally (default: cores / threads)")

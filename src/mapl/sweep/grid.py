@@ -37,7 +37,7 @@ from mapl.sim.config import TERRAINS
 GRID_KEYS = {"name", "runs_dir", "iterations", "common", "method_args", "eval", "jobs", "experiments", "notes"}
 EXPERIMENT_KEYS = {"methods", "terrains", "seeds", "variants", "figure", "notes"}
 VARIANT_KEYS = {"name", "args", "methods", "label"}
-EVAL_KEYS = {"num_envs", "steps", "commands", "posture_envs", "posture_samples"}
+EVAL_KEYS = {"num_envs", "steps", "commands", "posture_envs", "posture_samples", "levels", "level_seconds"}
 
 
 @dataclass(frozen=True)

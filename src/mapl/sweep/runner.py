@@ -64,6 +64,10 @@ def eval_command(run_dir: Path, ev: dict[str, Any]) -> list[str]:
             cmd += [f"--{key.replace('_', '-')}", str(int(ev[key]))]
     if "commands" in ev:
         cmd += ["--commands", ",".join(str(float(c)) for c in ev["commands"])]
+    if "levels" in ev:
+        cmd += ["--levels", ",".join(str(int(v)) for v in ev["levels"]) or "none"]
+    if "level_seconds" in ev:
+        cmd += ["--level-seconds", str(float(ev["level_seconds"]))]
     return cmd
 
 

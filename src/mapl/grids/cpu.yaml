@@ -1,0 +1,22 @@
+# The paper's main result at CPU scale (docs/training.md, "Rough terrain on two cores"): every method on the
+# four terrains with the CPU preset (1024 envs, 128x3 nets) for 400 PPO iterations = 9.83 M env steps, each
+# method with its shipped defaults. About 40 min per run with two runs side by side on 2 cores (one thread each).
+# Offline: the rule teacher stands in for the LLM and LLM Reward uses the hand-written example function, so
+# these are learning results of the pipeline, not LLM results.
+#   mapl sweep cpu --jobs 2 --threads 1 && mapl report runs/cpu
+name: cpu
+runs_dir: runs/cpu
+iterations: 400
+method_args:
+  llm-reward: [--reward-code, "{examples}/reward_code_example.py"]
+eval: {num_envs: 64, steps: 500, commands: [0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0], posture_envs: 16,
+       posture_samples: 20, levels: [0, 3, 6, 9], level_seconds: 20}
+experiments:
+  main:  # Fig. 3, Fig. 5, Fig. 7, the final-tracking table, the terrain curves and the fixed-level table
+    methods: [expert, mapl]
+    terrains: [plane, waves, stairs, obstacles]
+    seeds: [0, 1, 2]
+  baselines:  # LAPP (no environment reward) and LLM Reward, one seed each
+    methods: [lapp, llm-reward]
+    terrains: [plane, waves, stairs, obstacles]
+    seeds: [0]
