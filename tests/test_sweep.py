@@ -59,6 +59,18 @@ def test_grid_expands_names_and_dedupes_shared_runs():
         parse_grid({"experiments": {"a": {"methods": ["mapl"], "seed": [0]}}})
 
 
+def test_an_experiment_may_set_its_own_budget():
+    grid = parse_grid({"iterations": 10, "experiments": {"a": {"methods": ["expert"]},
+                                                         "b": {"methods": ["expert"], "terrains": ["stairs"],
+                                                               "iterations": 30}}})  # fmt: skip
+    assert {r.run_id: r.iterations for r in grid.runs} == {"plane/expert/s0": 10, "stairs/expert/s0": 30}
+    with pytest.raises(ConfigError, match="different arguments or budgets"):
+        parse_grid({"experiments": {"a": {"methods": ["expert"]}, "b": {"methods": ["expert"], "iterations": 5}}})
+    for bad in (0, "ten", True):
+        with pytest.raises(ConfigError, match="iterations must be a positive integer"):
+            parse_grid({"experiments": {"a": {"methods": ["expert"], "iterations": bad}}})
+
+
 def test_shipped_grids_cover_every_method_terrain_and_figure():
     for name in ("smoke", "paper"):
         grid = load_grid(name)
@@ -71,7 +83,9 @@ def test_shipped_grids_cover_every_method_terrain_and_figure():
     assert {(r.method, r.terrain) for r in cpu.runs} == {
         (m, t) for m in ("expert", "mapl", "lapp", "llm-reward") for t in ("plane", "waves", "stairs", "obstacles")
     }
-    assert {r.variant for r in cpu.runs} == {""} and cpu.iterations == 400 and cpu.eval["levels"] == [0, 3, 6, 9]
+    assert {r.variant for r in cpu.runs} == {""} and cpu.eval["levels"] == [0, 3, 6, 9]
+    assert {r.iterations for r in cpu.runs if r.terrain == "plane"} == {400}
+    assert {r.iterations for r in cpu.runs if r.terrain != "plane"} == {800}
 
 
 def test_sweep_runs_skips_finished_runs_and_resumes_to_a_longer_budget(tmp_path):
@@ -93,6 +107,8 @@ def test_sweep_runs_skips_finished_runs_and_resumes_to_a_longer_budget(tmp_path)
 
     (runs / "plane/expert/s0/eval.json").unlink()  # an interrupted evaluation, and a longer budget for all
     grid = tiny_grid(tmp_path, iterations=3)
+    dry = [main(["sweep", str(grid), "--runs-dir", str(runs), "--dry-run"])]
+    assert dry == [0]
     assert main(["sweep", str(grid), "--runs-dir", str(runs), "--only", "plane/expert", "--no-progress"]) == 0
     run = runs / "plane/expert/s0"
     assert completed_iterations(run) == 3 and (run / "eval.json").is_file()

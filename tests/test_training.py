@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import json
 
+import numpy as np
 import pytest
 import torch
 
@@ -68,6 +69,49 @@ def test_train_on_uneven_terrain_logs_curriculum(tmp_path):
     assert main(args) == 0
     summary = json.loads((run / "summary.json").read_text())
     assert 0.0 <= summary["lin_vel_tracking_weighted"] <= summary["lin_vel_tracking"] <= 1.0
+
+
+def test_resume_continues_the_terrain_curriculum(tmp_path, monkeypatch):
+    from mapl.sim.locomotion import LocomotionEnv
+
+    run = tmp_path / "stairs"
+    tiles = ["--set", "env.terrain_grid.num_cols=2", "--set", "env.terrain_grid.border_size=5"]
+    assert main(["train", "--terrain", "stairs", "--iterations", "1", "--out", str(run), *SMALL, *tiles]) == 0
+    info = torch.load(run / "checkpoints" / "latest.pt", weights_only=True)["infos"]
+    saved_levels, saved_cols = info["terrain_levels"], info["terrain_cols"]
+    assert saved_levels.shape == saved_cols.shape == (32,) and int(saved_cols.max()) <= 1
+    restored = []
+    original = LocomotionEnv.reset_to_tiles
+
+    def spy(self, levels, cols):
+        obs = original(self, levels, cols)
+        restored.append((self.terrain_levels.copy(), self.terrain_cols.copy(), self.env_origins.copy()))
+        return obs
+
+    monkeypatch.setattr(LocomotionEnv, "reset_to_tiles", spy)
+    assert main(["train", "--resume", "--iterations", "1", "--out", str(run), "--no-progress"]) == 0
+    assert len(restored) == 1
+    levels, cols, origins = restored[0]
+    assert (levels == saved_levels.numpy()).all() and (cols == saved_cols.numpy()).all()
+    assert len({tuple(o) for o in origins.round(6)}) <= 2 * 10  # every env on one of the grid's tile origins
+
+
+def test_reset_to_tiles_puts_each_env_on_its_tile_and_refuses_bad_tiles():
+    from mapl.errors import ConfigError
+    from mapl.sim.locomotion import make_vec_env
+
+    env = make_vec_env("stairs", 4, seed=0, **{"terrain_grid.num_cols": 2, "terrain_grid.border_size": 5.0,
+                                               "physics.num_threads": 1})  # fmt: skip
+    levels, cols = np.array([0, 3, 9, 9]), np.array([1, 0, 1, 0])
+    env.reset_to_tiles(levels, cols)
+    np.testing.assert_array_equal(env.terrain_levels, levels)
+    np.testing.assert_allclose(env.env_origins, env.terrain.env_origins(levels, cols))
+    xy = env.base_pos[:, :2] - env.env_origins[:, :2]
+    assert np.abs(xy).max() <= env.cfg.reset_xy_range + 1e-9  # placed within the reset range of the tile
+    for bad_levels, bad_cols in ((levels[:3], cols[:3]), (levels + 1, cols), (levels, cols + 1), (levels * 0.5, cols)):
+        with pytest.raises(ConfigError, match="terrain"):
+            env.reset_to_tiles(bad_levels, bad_cols)
+    env.close()
 
 
 @pytest.mark.parametrize(

@@ -164,6 +164,13 @@ def accuracy_table(runs_dir: Path) -> tuple[list[str], dict[str, Any] | None]:
     return lines, data
 
 
+def budgets(manifest: dict[str, Any]) -> str:
+    """The runs' PPO budgets ('400', or '400/800' when experiments set their own)."""
+    default = manifest.get("iterations")
+    found = {e.get("iterations", default) for e in manifest["runs"] if not e["run_id"].startswith("job:")}
+    return "/".join(str(n) for n in sorted(v for v in found if isinstance(v, int))) or str(default)
+
+
 def write_report(runs_dir: Path, out_dir: Path | None = None) -> Path:
     """Build every figure and table of the sweep in ``runs_dir``; returns the report's path."""
     runs_dir = Path(runs_dir)
@@ -182,7 +189,7 @@ def write_report(runs_dir: Path, out_dir: Path | None = None) -> Path:
         f"Produced by `{sweep_cmd}` then `{report_cmd}`, on {platform.node() or 'this machine'} "
         f"({os.cpu_count()} CPU cores, {platform.machine()}, {platform.python_implementation()} "
         f"{platform.python_version()}), {time.strftime('%Y-%m-%d %H:%M')}.",
-        f"{len(sweep.runs)} finished runs of {manifest.get('iterations')} PPO iterations; teachers: "
+        f"{len(sweep.runs)} finished runs of {budgets(manifest)} PPO iterations; teachers: "
         + ", ".join(f"{k} ({v} runs)" for k, v in sorted(kinds.items()))
         + ".",
         "",

@@ -481,10 +481,24 @@ class LocomotionEnv(VecEnv):
         """Reset every env onto terrain difficulty row ``level``, keeping its column (evaluation, rendering)."""
         if self.terrain is None:
             raise ConfigError("a terrain level needs an uneven terrain; this env is on the plane")
-        rows = self.cfg.terrain_grid.num_rows
-        if not 0 <= level < rows:
-            raise ConfigError(f"terrain level must be in 0..{rows - 1}, got {level}")
-        self.terrain_levels[:] = level
+        if not 0 <= level < self.cfg.terrain_grid.num_rows:
+            raise ConfigError(f"terrain level must be in 0..{self.cfg.terrain_grid.num_rows - 1}, got {level}")
+        return self.reset_to_tiles(np.full(self.num_envs, level), self.terrain_cols)
+
+    def reset_to_tiles(self, levels: np.ndarray, cols: np.ndarray) -> TensorDict:
+        """Reset env ``i`` onto terrain row ``levels[i]``, column ``cols[i]`` (a resumed curriculum, evaluation)."""
+        if self.terrain is None:
+            raise ConfigError("terrain tiles need an uneven terrain; this env is on the plane")
+        grid = self.cfg.terrain_grid
+        levels, cols = np.asarray(levels), np.asarray(cols)
+        if levels.shape != (self.num_envs,) or cols.shape != (self.num_envs,):
+            raise ConfigError(f"terrain tiles: expected {self.num_envs} levels and columns, got {levels.shape} "
+                              f"and {cols.shape}")  # fmt: skip
+        for name, values, size in (("level", levels, grid.num_rows), ("column", cols, grid.num_cols)):
+            if not np.issubdtype(values.dtype, np.integer) or values.min() < 0 or values.max() >= size:
+                raise ConfigError(f"terrain {name}s must be integers in 0..{size - 1}")
+        self.terrain_levels[:], self.terrain_cols[:] = levels, cols
+        self.terrain_types[:] = self.column_codes[self.terrain_cols]
         self.env_origins[:] = self.terrain.env_origins(self.terrain_levels, self.terrain_cols)
         self._reset_envs(np.arange(self.num_envs), curriculum=False)
         self._refresh_state()

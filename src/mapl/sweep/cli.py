@@ -40,6 +40,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run_sweep)
 
 
+def budgets(runs) -> str:
+    """The runs' PPO budgets, e.g. '400' or '400/800'."""
+    return "/".join(str(n) for n in sorted({r.iterations for r in runs})) or "0"
+
+
 def run_sweep(args: argparse.Namespace) -> int:
     from mapl.files import check_output_folder
     from mapl.sweep.grid import load_grid
@@ -49,13 +54,13 @@ def run_sweep(args: argparse.Namespace) -> int:
     check_output_folder(grid.runs_dir, "--runs-dir")
     jobs = args.jobs or max(1, (os.cpu_count() or 1) // args.threads)
     runs = [r for r in grid.runs if args.only is None or args.only in r.run_id]
-    states = [run_status(grid.runs_dir / r.run_id, grid.iterations, grid.eval is not None) for r in runs]
+    states = [run_status(grid.runs_dir / r.run_id, r.iterations, grid.eval is not None) for r in runs]
     counts = {s: states.count(s) for s in ("done", "eval", "resume", "new")}
     print(f"grid {grid.name}: {len(runs)} runs in {grid.runs_dir} ({', '.join(f'{v} {k}' for k, v in counts.items())})"
-          f"; {len(grid.jobs)} other jobs; {grid.iterations} iterations per run")  # fmt: skip
+          f"; {len(grid.jobs)} other jobs; {budgets(runs)} iterations per run")  # fmt: skip
     if args.dry_run:
         for run, state in zip(runs, states, strict=True):
-            print(f"  {state:7s} {run.run_id:40s} {' '.join(run.args)}")
+            print(f"  {state:7s} {run.run_id:40s} {run.iterations:6d}  {' '.join(run.args)}")
         return 0
     where = f"Ray at {args.ray_address}" if args.ray_address else f"{jobs} local processes x {args.threads} threads"
     print(f"running on {where}")

@@ -12,6 +12,7 @@ A grid file::
       accuracy: {command: [accuracy, --pairs, "20"], creates: accuracy.json}
     experiments:
       main: {methods: [expert, mapl], terrains: [plane, stairs], seeds: [0, 1]}
+      long: {methods: [expert], terrains: [waves], iterations: 24}   # its own budget (default: the grid's)
       ablation:
         methods: [mapl]
         terrains: [plane]
@@ -35,7 +36,7 @@ from mapl.methods.registry import METHODS
 from mapl.sim.config import TERRAINS
 
 GRID_KEYS = {"name", "runs_dir", "iterations", "common", "method_args", "eval", "jobs", "experiments", "notes"}
-EXPERIMENT_KEYS = {"methods", "terrains", "seeds", "variants", "figure", "notes"}
+EXPERIMENT_KEYS = {"methods", "terrains", "seeds", "variants", "figure", "notes", "iterations"}
 VARIANT_KEYS = {"name", "args", "methods", "label"}
 EVAL_KEYS = {"num_envs", "steps", "commands", "posture_envs", "posture_samples", "levels", "level_seconds"}
 
@@ -51,6 +52,7 @@ class RunSpec:
     variant: str
     args: tuple[str, ...]  # common + method + variant arguments for ``mapl train``
     experiments: tuple[str, ...]
+    iterations: int  # PPO iterations: the experiment's budget, else the grid's
 
     @property
     def group(self) -> str:
@@ -114,11 +116,15 @@ def _keys(data: Any, allowed: set[str], where: str) -> dict:
     return data
 
 
+def _positive_int(value: Any, where: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise ConfigError(f"{where} must be a positive integer")
+    return value
+
+
 def parse_grid(data: Any, where: str = "grid", runs_dir: Path | None = None) -> Grid:
     data = _keys(data, GRID_KEYS, where)
-    iterations = data.get("iterations", 300)
-    if not isinstance(iterations, int) or iterations < 1:
-        raise ConfigError(f"{where}: iterations must be a positive integer")
+    iterations = _positive_int(data.get("iterations", 300), f"{where}: iterations")
     common = _strings(data.get("common"), f"{where}: common")
     method_args = _keys(data.get("method_args") or {}, set(METHODS), f"{where}: method_args")
     method_args = {m: _strings(a, f"{where}: method_args.{m}") for m, a in method_args.items()}
@@ -140,6 +146,7 @@ def parse_grid(data: Any, where: str = "grid", runs_dir: Path | None = None) -> 
         methods = list(exp.get("methods") or [])
         terrains = list(exp.get("terrains") or ["plane"])
         seeds = list(exp.get("seeds") or [0])
+        budget = _positive_int(exp.get("iterations", iterations), f"{ctx}: iterations")
         for m in methods:
             if m not in METHODS:
                 raise ConfigError(f"{ctx}: unknown method {m!r} (choose from {', '.join(METHODS)})")
@@ -163,9 +170,10 @@ def parse_grid(data: Any, where: str = "grid", runs_dir: Path | None = None) -> 
                     for seed in seeds:
                         run_id = f"{terrain}/{method}{'-' + vname if vname else ''}/s{seed}"
                         old = runs.get(run_id)
-                        if old is not None and old.args != args:
-                            raise ConfigError(f"{ctx}: run {run_id} is defined twice with different arguments")
+                        if old is not None and (old.args, old.iterations) != (args, budget):
+                            raise ConfigError(f"{ctx}: run {run_id} is defined twice with different arguments "
+                                              "or budgets")  # fmt: skip
                         exps = (*old.experiments, exp_name) if old else (exp_name,)
-                        runs[run_id] = RunSpec(run_id, method, terrain, int(seed), vname, args, exps)
+                        runs[run_id] = RunSpec(run_id, method, terrain, int(seed), vname, args, exps, budget)
     out = Path(runs_dir or data.get("runs_dir") or f"runs/{data.get('name', 'sweep')}")
     return Grid(str(data.get("name", "sweep")), out, iterations, list(runs.values()), ev, jobs, experiments, where)

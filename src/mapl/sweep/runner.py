@@ -153,7 +153,7 @@ def run_grid(
 
 def _submit_args(grid: Grid, kind: str, item, threads: int) -> tuple:
     if kind == "run":
-        return (asdict(item), str(grid.runs_dir / item.run_id), grid.iterations, threads, grid.eval)
+        return (asdict(item), str(grid.runs_dir / item.run_id), item.iterations, threads, grid.eval)
     name, job = item
     return (name, job, str(grid.runs_dir))
 

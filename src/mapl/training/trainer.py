@@ -172,6 +172,8 @@ class Trainer:
         self.start_iteration = it + 1
         self.runner.current_learning_iteration = self.start_iteration
         self._truncate_metrics(it)
+        if self.env.terrain is not None and "terrain_levels" in info:  # older checkpoints: a fresh curriculum
+            self.env.reset_to_tiles(info["terrain_levels"].numpy(), info["terrain_cols"].numpy())
 
     def _truncate_metrics(self, last_iteration: int) -> None:
         path = self.folder.metrics
@@ -240,6 +242,9 @@ class Trainer:
                 writer.add_scalar(f"Metrics/{key}", means[key], iteration)
         self.runner.current_learning_iteration = iteration
         info = {"wall_time_s": wall, "env_steps": env_steps}
+        if self.env.terrain is not None:  # the curriculum, so that --resume continues it
+            info["terrain_levels"] = torch.from_numpy(self.env.terrain_levels.copy())
+            info["terrain_cols"] = torch.from_numpy(self.env.terrain_cols.copy())
         save_checkpoint(self.runner, self.folder.latest, info)
         self._last_metrics = row
         for hook in self.iteration_hooks:
