@@ -200,7 +200,7 @@ def test_human_labels_reach_the_scorer_data(tmp_path):
 @pytest.mark.parametrize(
     "argv, message",
     [
-        (["--port", "70000"], "at most 65535"),
+        (["--port", "70000"], "must be <= 65535"),
         (["--host", "0.0.0.0"], "not a loopback address"),
         (["--who", "<b>"], "--who"),
         (["--store", "missing.sqlite"], "no label store"),

@@ -14,7 +14,6 @@ SUBCOMMAND_MODULES = (
     "mapl.training.cli",
     "mapl.eval.cli",
     "mapl.prefs.cli",
-    "mapl.prefs.local_server",
     "mapl.eval.accuracy",
     "mapl.sweep.cli",
     "mapl.report.cli",
@@ -23,26 +22,6 @@ SUBCOMMAND_MODULES = (
     "mapl.demo",
     "mapl.ui.cli",
 )
-
-
-def positive_int(text: str) -> int:
-    """argparse ``type=`` for counts: 0 and negatives are refused with argparse's one-line message."""
-    return _int_at_least(text, 1)
-
-
-def non_negative_int(text: str) -> int:
-    """argparse ``type=`` for counts where 0 means none."""
-    return _int_at_least(text, 0)
-
-
-def _int_at_least(text: str, low: int) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-    if value < low:
-        raise argparse.ArgumentTypeError(f"must be >= {low}, got {value}")
-    return value
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -23,7 +23,7 @@ SHOWN = (("lin_vel_tracking", "linear velocity tracking (0-1)"), ("base_height",
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    from mapl.cli import positive_int
+    from mapl.arg_types import positive_int
 
     p = subparsers.add_parser(
         "demo",

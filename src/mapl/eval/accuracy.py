@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from mapl.cli import non_negative_int, positive_int
+from mapl.arg_types import non_negative_int, positive_int
 from mapl.errors import ConfigError, MaplError
 from mapl.eval import ranking
 from mapl.files import check_output_folder

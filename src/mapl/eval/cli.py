@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mapl.cli import non_negative_int, positive_int
+from mapl.arg_types import non_negative_int, positive_int
 from mapl.errors import ConfigError
 from mapl.files import check_output_file
 from mapl.help_format import DefaultsHelpFormatter

@@ -1,18 +1,22 @@
-"""``mapl collect``, ``mapl label`` and ``mapl labels export``."""
+"""``mapl collect``, ``mapl label``, ``mapl labels export``, ``mapl loopback`` and ``mapl llm-server``."""
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
 import json
 import logging
 import os
+import signal
 import sys
+import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 
-from mapl.cli import non_negative_int, positive_int
+from mapl.arg_types import json_object, key_values, non_negative_int, port_number, positive_int
 from mapl.errors import ConfigError, MaplError
 from mapl.files import check_output_file, read_text
 from mapl.prefs.buffer import RUN_TRAJECTORY_FILE, TrajectoryBuffer, sample_pairs
@@ -24,6 +28,15 @@ from mapl.prefs.llm import (
     REMOTE_CONCURRENCY,
     REMOTE_TIMEOUT,
     LLMConfig,
+)
+from mapl.prefs.local_server import (
+    DEFAULT_PORT,
+    INSTALL,
+    MODEL_ALIAS,
+    MODEL_CONTEXT,
+    MODEL_FILE,
+    LocalLLMServer,
+    ServerSettings,
 )
 from mapl.prefs.objectives import DEFAULT_OBJECTIVES, builtin_names
 from mapl.prefs.prompts import STRATEGIES
@@ -51,6 +64,7 @@ def register(subparsers) -> None:
     export.set_defaults(func=_export)
     labels.set_defaults(func=lambda args: labels.print_help() or 2)
     _register_loopback(subparsers)
+    _register_llm_server(subparsers)
 
 
 def _register_loopback(subparsers) -> None:
@@ -237,7 +251,7 @@ def add_teacher_arguments(p) -> None:
     )
     g.add_argument(
         "--llm-extra-body",
-        type=_json_object,
+        type=json_object,
         metavar="JSON",
         help='extra request fields; "$schema" / "$grammar" are replaced by the batch\'s answer schema / '
         'grammar, e.g. \'{"guided_json": "$schema"}\'',
@@ -270,37 +284,6 @@ def add_teacher_arguments(p) -> None:
     r.add_argument("--rule-seed", type=int, default=0)
 
 
-def _json_object(text: str) -> dict:
-    try:
-        value = json.loads(text)
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(f"not JSON: {exc}") from None
-    if not isinstance(value, dict):
-        raise argparse.ArgumentTypeError("must be a JSON object")
-    return value
-
-
-def port_number(text: str) -> int:
-    """argparse ``type=`` for a TCP port (0: any free one)."""
-    port = non_negative_int(text)
-    if port > 65535:
-        raise argparse.ArgumentTypeError(f"must be <= 65535, got {port}")
-    return port
-
-
-def _key_values(items: list[str], what: str) -> dict[str, float]:
-    out = {}
-    for item in items:
-        key, sep, value = item.partition("=")
-        try:
-            out[key.strip()] = float(value)
-        except ValueError:
-            sep = ""
-        if not sep or not key.strip():
-            raise ConfigError(f"{what} {item!r} must look like NAME=NUMBER")
-    return out
-
-
 # argparse dest -> LLMConfig field
 _LLM_FLAGS = {
     "llm_model": "model",
@@ -331,7 +314,7 @@ def teacher_settings(args) -> dict:
     if kind == "rule":
         return {
             "kind": "rule",
-            "error_rates": _key_values(args.rule_error_rate, "--rule-error-rate"),
+            "error_rates": key_values(args.rule_error_rate, "--rule-error-rate"),
             "sample_flip_rate": args.rule_sample_flip_rate,
             "seed": args.rule_seed,
         }
@@ -382,7 +365,7 @@ def _label(args) -> int:
 
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(levelname)s %(message)s")
     names = [n.strip() for n in args.objectives.split(",") if n.strip()]
-    objectives = load_objectives(names, args.objective_file, _key_values(args.set, "--set"))
+    objectives = load_objectives(names, args.objective_file, key_values(args.set, "--set"))
     queries = build_queries(args.query, objectives)
     teacher = _make_teacher(args)
     settings = LabelSettings(
@@ -436,3 +419,51 @@ def _export(args) -> int:
     if args.out != "-":
         print(f"{len(rows)} labels written to {args.out}", file=sys.stderr)
     return 0
+
+
+LLM_SERVER_HELP = "serve the bundled SmolLM2-135M-Instruct on 127.0.0.1 (llama.cpp, OpenAI-compatible; local-llm extra)"
+LLM_SERVER_DESCRIPTION = (
+    "Start llama.cpp's OpenAI-compatible server on 127.0.0.1 with the model bundled in the local-llm extra "
+    f"({MODEL_FILE}), print its URL and serve until Ctrl-C or SIGTERM. Then label with "
+    f"--teacher llm --llm-base-url URL --llm-model {MODEL_ALIAS}. Install: {INSTALL}."
+)
+
+
+def _register_llm_server(subparsers) -> None:
+    p = subparsers.add_parser("llm-server", help=LLM_SERVER_HELP, description=LLM_SERVER_DESCRIPTION)
+    p.add_argument("--port", type=port_number, default=DEFAULT_PORT, help="TCP port; 0: any free one (default: 8080)")
+    p.add_argument("--model", type=Path, help="another GGUF file (default: the bundled SmolLM2-135M-Instruct)")
+    p.add_argument("--alias", default=MODEL_ALIAS, help=f"model name clients use (default: {MODEL_ALIAS})")
+    p.add_argument("--context", type=positive_int, default=MODEL_CONTEXT, help="context tokens (default: 8192)")
+    p.add_argument("--threads", type=positive_int, default=1, help="CPU threads (default: 1)")
+    p.add_argument("--log", type=Path, help="server log file (default: a temporary file)")
+    p.set_defaults(func=_llm_server)
+
+
+def _llm_server(args: argparse.Namespace) -> int:
+    settings = ServerSettings(args.model, args.alias, args.port, args.context, args.threads)
+    with _sigterm_as_interrupt(), contextlib.suppress(KeyboardInterrupt):
+        with LocalLLMServer(settings, args.log) as server:
+            print(
+                f"{settings.alias} at {server.base_url} (log: {server.log_path}); label with\n"
+                f"  --teacher llm --llm-base-url {server.base_url} --llm-model {settings.alias}\n"
+                "Ctrl-C stops it",
+                flush=True,
+            )
+            while server._proc is not None and server._proc.poll() is None:
+                time.sleep(0.5)
+            raise MaplError(f"the llama.cpp server stopped: {server.log_tail()}")
+    print("llm-server stopped", flush=True)
+    return 0
+
+
+@contextlib.contextmanager
+def _sigterm_as_interrupt() -> Iterator[None]:
+    def handler(signum, frame):
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)

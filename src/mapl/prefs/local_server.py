@@ -9,12 +9,9 @@ needed). Temperature is not a server setting: mapl sends it with every request.
 
 from __future__ import annotations
 
-import argparse
-import contextlib
 import importlib.resources
 import importlib.util
 import json
-import signal
 import socket
 import subprocess
 import sys
@@ -22,7 +19,6 @@ import tempfile
 import time
 import urllib.error
 import urllib.request
-from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -167,54 +163,3 @@ class LocalLLMServer:
 
 
 # --- the command -------------------------------------------------------------------------------------------
-
-
-HELP = "serve the bundled SmolLM2-135M-Instruct on 127.0.0.1 (llama.cpp, OpenAI-compatible; local-llm extra)"
-DESCRIPTION = (
-    "Start llama.cpp's OpenAI-compatible server on 127.0.0.1 with the model bundled in the local-llm extra "
-    f"({MODEL_FILE}), print its URL and serve until Ctrl-C or SIGTERM. Then label with "
-    f"--teacher llm --llm-base-url URL --llm-model {MODEL_ALIAS}. Install: {INSTALL}."
-)
-
-
-def register(subparsers) -> None:
-    from mapl.cli import positive_int
-    from mapl.prefs.cli import port_number
-
-    p = subparsers.add_parser("llm-server", help=HELP, description=DESCRIPTION)
-    p.add_argument("--port", type=port_number, default=DEFAULT_PORT, help="TCP port; 0: any free one (default: 8080)")
-    p.add_argument("--model", type=Path, help="another GGUF file (default: the bundled SmolLM2-135M-Instruct)")
-    p.add_argument("--alias", default=MODEL_ALIAS, help=f"model name clients use (default: {MODEL_ALIAS})")
-    p.add_argument("--context", type=positive_int, default=MODEL_CONTEXT, help="context tokens (default: 8192)")
-    p.add_argument("--threads", type=positive_int, default=1, help="CPU threads (default: 1)")
-    p.add_argument("--log", type=Path, help="server log file (default: a temporary file)")
-    p.set_defaults(func=_serve)
-
-
-def _serve(args: argparse.Namespace) -> int:
-    settings = ServerSettings(args.model, args.alias, args.port, args.context, args.threads)
-    with _sigterm_as_interrupt(), contextlib.suppress(KeyboardInterrupt):
-        with LocalLLMServer(settings, args.log) as server:
-            print(
-                f"{settings.alias} at {server.base_url} (log: {server.log_path}); label with\n"
-                f"  --teacher llm --llm-base-url {server.base_url} --llm-model {settings.alias}\n"
-                "Ctrl-C stops it",
-                flush=True,
-            )
-            while server._proc is not None and server._proc.poll() is None:
-                time.sleep(0.5)
-            raise MaplError(f"the llama.cpp server stopped: {server.log_tail()}")
-    print("llm-server stopped", flush=True)
-    return 0
-
-
-@contextlib.contextmanager
-def _sigterm_as_interrupt() -> Iterator[None]:
-    def handler(signum, frame):
-        raise KeyboardInterrupt
-
-    previous = signal.signal(signal.SIGTERM, handler)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, previous)

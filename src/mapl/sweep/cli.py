@@ -7,7 +7,7 @@ import os
 import shlex
 from pathlib import Path
 
-from mapl.cli import positive_int
+from mapl.arg_types import positive_int
 from mapl.help_format import DefaultsHelpFormatter
 
 

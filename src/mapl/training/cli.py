@@ -10,7 +10,7 @@ from typing import Any
 
 import yaml
 
-from mapl.cli import non_negative_int, positive_int
+from mapl.arg_types import non_negative_int, positive_int
 from mapl.errors import ConfigError, MaplError, typed_value
 from mapl.files import check_output_folder, read_text, read_yaml
 from mapl.help_format import DefaultsHelpFormatter
@@ -191,9 +191,9 @@ def build_mapl_config(args: argparse.Namespace, overrides: dict[str, Any], num_e
     overrides, then the named flags."""
     from dataclasses import asdict
 
+    from mapl.arg_types import key_values
     from mapl.methods.lapp import LAPP_DEFAULTS
     from mapl.methods.mapl import CPU_SCORER, mapl_config_from_dict, run_size_defaults
-    from mapl.prefs.cli import _key_values
 
     data: dict[str, Any] = run_size_defaults(num_envs)
     if args.preset == "cpu":
@@ -217,7 +217,7 @@ def build_mapl_config(args: argparse.Namespace, overrides: dict[str, Any], num_e
         data["initial_labels"] = str(args.initial_labels.resolve())
     _objective_and_teacher_flags(args, data)
     if args.lambdas:
-        data["lambdas"] = _key_values(args.lambdas.split(","), "--lambdas")
+        data["lambdas"] = key_values(args.lambdas.split(","), "--lambdas")
     cfg = mapl_config_from_dict(data)
     _check_objectives(cfg)
     return asdict(cfg)

@@ -6,7 +6,7 @@ import argparse
 import getpass
 from pathlib import Path
 
-from mapl.cli import non_negative_int
+from mapl.arg_types import port_number
 from mapl.errors import ConfigError
 from mapl.help_format import DefaultsHelpFormatter
 from mapl.prefs.store import RUN_STORE_FILE
@@ -30,14 +30,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--who", default=None, help="your name, kept with your labels (default: the login name)")
     p.add_argument("--allow-remote", action="store_true", help="allow a --host that is not a loopback address")
     p.set_defaults(func=run_ui)
-
-
-def port_number(text: str) -> int:
-    """argparse ``type=`` for a TCP port, 0 to 65535."""
-    port = non_negative_int(text)
-    if port > 65535:
-        raise argparse.ArgumentTypeError(f"a port is at most 65535, got {port}")
-    return port
 
 
 def run_ui(args: argparse.Namespace) -> int:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from mapl.cli import positive_int
+from mapl.arg_types import positive_int
 from mapl.help_format import DefaultsHelpFormatter
 
 
