@@ -9,9 +9,10 @@ import pytest
 import torch
 
 import mapl
+from mapl.errors import ConfigError
 from mapl.sim import state_record as sr
 from mapl.sim.config import DEFAULT_JOINT_ANGLES, PhysicsConfig
-from mapl.sim.locomotion import ST_QPOS
+from mapl.sim.locomotion import ST_QPOS, make_vec_env
 from mapl.sim.scene import build_model
 
 QUIET = {
@@ -267,3 +268,19 @@ def test_bad_input_errors():
         mapl.make_vec_env("plane", 2, nosie={"enabled": False})
     with pytest.raises(ConfigError, match="CUDA is not available|invalid device|unsupported"):
         mapl.make_vec_env("plane", 2, device="cuda:0" if not torch.cuda.is_available() else "tpu")
+
+
+def test_the_warp_backend_without_its_extra_is_one_clear_line(monkeypatch, tmp_path, capsys):
+    import sys
+
+    from mapl.cli import main
+
+    monkeypatch.setitem(sys.modules, "mujoco_warp", None)  # import fails as if not installed
+    with pytest.raises(ConfigError, match=r"pip install 'mapl\[warp\]'"):
+        make_vec_env("plane", 2, **{"physics.backend": "warp"})
+    with pytest.raises(ConfigError, match="unknown physics backend"):
+        make_vec_env("plane", 2, **{"physics.backend": "physx"})
+    assert main(["train", "--backend", "warp", "--iterations", "1", "--out", str(tmp_path / "r")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "mapl[warp]" in err[0] and "Traceback" not in err[0]
+    assert not (tmp_path / "r").exists()  # refused before anything was written

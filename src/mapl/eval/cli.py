@@ -13,6 +13,7 @@ from mapl.errors import ConfigError
 from mapl.files import check_output_file
 from mapl.help_format import DefaultsHelpFormatter
 from mapl.run_folder import RunFolder
+from mapl.sim.config import BACKENDS
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -43,6 +44,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--level-seconds", type=float, default=20.0, help="length of each level's rollout (success: no fall in it)"
     )
+    p.add_argument("--backend", choices=BACKENDS, default=None, help="physics backend (default: the run's)")
     p.add_argument("--seed", type=int, default=1234)
     p.add_argument("--out", type=Path, default=None, help="JSON output (default: RUN_DIR/eval.json)")
     p.set_defaults(func=run_eval)
@@ -98,6 +100,8 @@ def run_eval(args: argparse.Namespace) -> int:
     read_checkpoint(ckpt)
     env_dict = dict(config["env"], num_envs=args.num_envs)
     env_dict["domain_rand"] = dict(env_dict.get("domain_rand", {}), push_robots=False)
+    if args.backend:
+        env_dict["physics"] = dict(env_dict.get("physics", {}), backend=args.backend)
     device = config.get("device", "cpu")
     env = LocomotionEnv(rd.env_config_from_dict(env_dict), seed=args.seed, device=device)
     torch.manual_seed(args.seed)

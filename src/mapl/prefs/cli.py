@@ -44,6 +44,7 @@ from mapl.prefs.rule_teacher import DEFAULT_SAMPLE_FLIP_RATE
 from mapl.prefs.store import LABEL_COLUMNS, RUN_STORE_FILE, LabelStore
 from mapl.prefs.structured import MODES
 from mapl.prefs.trajectory import DEFAULT_HORIZON, DEFAULT_STATES
+from mapl.sim.config import BACKENDS
 
 ENV_BASE_URL = "MAPL_LLM_BASE_URL"
 ENV_MODEL = "MAPL_LLM_MODEL"
@@ -111,6 +112,7 @@ def _register_collect(subparsers) -> None:
     )
     p.add_argument("--terrain", default="plane", help="terrain name (default: plane)")
     p.add_argument("--num-envs", type=positive_int, default=64)
+    p.add_argument("--backend", choices=BACKENDS, default="mujoco", help="physics backend (default: mujoco)")
     p.add_argument("--steps", type=positive_int, default=1000, help="env steps to roll out (default: 1000 = 20 s)")
     p.add_argument("--checkpoint", help="policy checkpoint; without it, random actions")
     p.add_argument(
@@ -141,7 +143,7 @@ def _collect(args) -> int:
     if args.checkpoint:
         check_checkpoint(args.checkpoint)
     try:
-        env = mapl.make_vec_env(args.terrain, args.num_envs, seed=args.seed)
+        env = mapl.make_vec_env(args.terrain, args.num_envs, seed=args.seed, **{"physics.backend": args.backend})
     except ModuleNotFoundError as exc:
         raise MaplError(f"the simulation environment is not available in this build ({exc})") from None
     num_actions = int(getattr(env, "num_actions", 12))

@@ -10,6 +10,8 @@ from typing import Any
 from mapl.errors import ConfigError, typed_value
 from mapl.sim.terrain import TerrainConfig
 
+BACKENDS = ("mujoco", "warp")
+
 TERRAINS = ("plane", "waves", "stairs", "obstacles")
 
 # Legged Gym joint order FL, FR, RL, RR x (hip, thigh, calf).
@@ -95,6 +97,7 @@ class PhysicsConfig:
     noslip_iterations: int = 2
     num_threads: int = 2
     init_base_height: float = 0.42
+    backend: str = "mujoco"  # "mujoco": C MuJoCo, float64, CPU threads; "warp": MuJoCo Warp (docs/gpu.md)
 
 
 #: The policy (control) rate of the default physics, the rate prompts and clips are written at.
@@ -127,6 +130,8 @@ class EnvConfig:
             raise ConfigError(f"unknown terrain {self.terrain!r}: choose one of {', '.join(TERRAINS)}")
         if self.num_envs < 1:
             raise ConfigError(f"num_envs must be >= 1, got {self.num_envs}")
+        if self.physics.backend not in BACKENDS:
+            raise ConfigError(f"unknown physics backend {self.physics.backend!r}: choose one of {', '.join(BACKENDS)}")
         if self.height_scan is None:
             self.height_scan = self.terrain != "plane"
         self.terrain_grid.kind = self.terrain

@@ -1,9 +1,9 @@
-"""The batched Go2 locomotion env: N independent robots stepped with ``mujoco.rollout``, as an RSL-RL VecEnv.
+"""The batched Go2 locomotion env: N independent robots, as an RSL-RL VecEnv.
 
-One ``Rollout`` call per policy step advances every env by ``decimation`` physics substeps on a persistent
-thread pool; everything else (observations, rewards, terminations, resets, commands) is numpy over the
-whole batch. Legged Gym's task conventions throughout (see docs/environment.md). The order inside
-``step``:
+One physics call per policy step advances every env by ``decimation`` substeps (``sim/physics.py``: C
+MuJoCo's ``mujoco.rollout`` on a persistent thread pool, or MuJoCo Warp); everything else (observations,
+rewards, terminations, resets, commands) is numpy over the whole batch. Legged Gym's task conventions
+throughout (see docs/environment.md). The order inside ``step``:
 
 1. clip actions, PD targets ``q0 + 0.25 a``, physics substeps;
 2. read the new state and sensors; detect simulation faults;
@@ -24,7 +24,6 @@ from typing import Any
 import mujoco
 import numpy as np
 import torch
-from mujoco import rollout as mj_rollout
 from rsl_rl.env import VecEnv
 from tensordict import TensorDict
 
@@ -32,6 +31,7 @@ from mapl.errors import ConfigError
 from mapl.rewards.expert import ExpertReward, tracking_ang_vel, tracking_lin_vel
 from mapl.sim import state_record as sr
 from mapl.sim.config import DEFAULT_JOINT_ANGLES, EnvConfig, make_env_config
+from mapl.sim.physics import ST_QPOS, ST_QVEL, ST_TIME, make_physics
 from mapl.sim.rotations import euler_rpy, rotate, rotate_inverse, wrap_to_pi
 from mapl.sim.scene import SENSORS, build_model, set_ground_friction
 from mapl.sim.terrain import Terrain, assign_tiles, column_types, scan_points, update_levels
@@ -40,7 +40,6 @@ NUM_JOINTS = 12
 QPOS_BASE, QPOS_JOINTS = slice(0, 7), slice(7, 19)
 QVEL_BASE, QVEL_JOINTS = slice(0, 6), slice(6, 18)
 # mjSTATE_FULLPHYSICS layout for this model: [time, qpos (19), qvel (18)]
-ST_TIME, ST_QPOS, ST_QVEL = 0, slice(1, 20), slice(20, 38)
 ROLLOUT_CLOCK = 100.0  # every rollout starts at this sim time; MuJoCo's own reset after a fault sets it to 0
 MAX_FINITE_QVEL = 1e3
 # columns of the proprioceptive blocks: lin vel, ang vel, gravity, commands, joint pos, joint vel
@@ -98,9 +97,8 @@ class LocomotionEnv(VecEnv):
         self.env_model = self.rng.permutation(np.arange(self.num_envs) % num_models)
         self.models = [self.model_pool[i] for i in self.env_model]
         self.model = base_model
-        nthread = max(1, cfg.physics.num_threads)
-        self.datas = [mujoco.MjData(base_model) for _ in range(nthread)]
-        self.rollout = mj_rollout.Rollout(nthread=nthread if nthread > 1 else 0)
+        self.physics = make_physics(cfg.physics.backend, base_model, self.models, self.pool_friction[self.env_model],
+                                    cfg.physics.num_threads, cfg.physics.decimation, str(self.device))  # fmt: skip
         self.nstate = mujoco.mj_stateSize(base_model, mujoco.mjtState.mjSTATE_FULLPHYSICS)
         if self.nstate != 38:
             raise RuntimeError(f"unexpected state size {self.nstate}")
@@ -121,8 +119,6 @@ class LocomotionEnv(VecEnv):
         d = self.cfg.physics.decimation
         self.state = np.zeros((n, self.nstate))
         self.ctrl = np.zeros((n, d, NUM_JOINTS))
-        self.out_state = np.zeros((n, d, self.nstate))
-        self.out_sensor = np.zeros((n, d, self.model.nsensordata))
         self.sensor = np.zeros((n, self.model.nsensordata))
         self.actions = np.zeros((n, NUM_JOINTS))
         self.last_actions = np.zeros((n, NUM_JOINTS))
@@ -246,18 +242,8 @@ class LocomotionEnv(VecEnv):
     # ------------------------------------------------------------------------------------------ physics
     def _simulate(self) -> None:
         self.state[:, ST_TIME] = ROLLOUT_CLOCK
-        self.rollout.rollout(
-            self.models,
-            self.datas,
-            self.state,
-            self.ctrl,
-            nstep=self.cfg.physics.decimation,
-            state=self.out_state,
-            sensordata=self.out_sensor,
-            skip_checks=True,
-        )
-        self.state[:] = self.out_state[:, -1]
-        self.sensor = self.out_sensor[:, -1]
+        state, self.sensor = self.physics.step(self.state, self.ctrl)
+        self.state[:] = state
 
     def _detect_faults(self) -> np.ndarray:
         """Envs whose state went non-finite or huge, or that MuJoCo itself reset after a bad QACC warning."""
@@ -519,8 +505,8 @@ class LocomotionEnv(VecEnv):
         self.state[np.asarray(env_ids), ST_QVEL] = np.nan
 
     def close(self) -> None:
-        """Stop the rollout thread pool."""
-        self.rollout.close()
+        """Stop the physics (the C rollout's thread pool)."""
+        self.physics.close()
 
 
 def make_vec_env(terrain: str, num_envs: int, seed: int = 0, device: str = "cpu", **overrides: Any) -> LocomotionEnv:

@@ -16,7 +16,7 @@ from mapl.files import check_output_folder, read_text, read_yaml
 from mapl.help_format import DefaultsHelpFormatter
 from mapl.methods.registry import METHODS
 from mapl.run_folder import RunFolder
-from mapl.sim.config import TERRAINS
+from mapl.sim.config import BACKENDS, TERRAINS
 from mapl.training.ppo_config import deep_merge
 
 SECTIONS = ("env", "train", "mapl", "llm_reward")
@@ -49,6 +49,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its latest checkpoint")
     p.add_argument("--preset", choices=("cpu", "paper"), default="cpu", help="PPO preset (docs/training.md)")
     p.add_argument("--device", default="cpu", help="torch device for the policy and tensors")
+    p.add_argument(
+        "--backend",
+        choices=BACKENDS,
+        default="mujoco",
+        help="physics: C MuJoCo on CPU threads, or MuJoCo Warp (the warp extra; on --device cuda, the GPU)",
+    )
     p.add_argument(
         "--threads",
         type=positive_int,
@@ -149,6 +155,7 @@ def load_config_file(path: Path | None) -> dict[str, dict[str, Any]]:
 def build_run_config(args: argparse.Namespace) -> dict[str, Any]:
     """The resolved config of a new run from the command line (validated by building the env config)."""
     from mapl.sim.config import make_env_config
+    from mapl.sim.physics import require_backend
     from mapl.training import run_dir as rd
     from mapl.training.ppo_config import make_train_config, preset_num_envs
 
@@ -162,7 +169,9 @@ def build_run_config(args: argparse.Namespace) -> dict[str, Any]:
     if num_envs is None:
         num_envs = preset_num_envs(args.preset)
     env_over.pop("terrain", None)
+    env_over["physics"] = {"backend": args.backend, **env_over.get("physics", {})}  # --set/--config win
     env_cfg = make_env_config(args.terrain, typed_value("env.num_envs", 0, num_envs), **env_over)
+    require_backend(env_cfg.physics.backend)  # before anything is written
     train_cfg = make_train_config(args.preset, **train_over)
     config = {
         "method": args.method,
