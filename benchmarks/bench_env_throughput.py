@@ -24,14 +24,22 @@ def raw_rollout_rate(env, steps: int) -> float:
     """Policy steps/s of bare Rollout calls on the env's own models, state and control buffers."""
     state = env.state.copy()
     ctrl = env.ctrl.copy()
-    out_state, out_sensor = env.out_state.copy(), env.out_sensor.copy()
+    physics = env.physics  # the C backend's RolloutPhysics
+    out_state, out_sensor = physics.out_state.copy(), physics.out_sensor.copy()
     rng = np.random.default_rng(0)
     decim = env.cfg.physics.decimation
     start = time.perf_counter()
     for _ in range(steps):
         ctrl[:] = (env.default_dof_pos + 0.25 * rng.uniform(-1, 1, size=(env.num_envs, 12)))[:, None, :]
-        env.rollout.rollout(
-            env.models, env.datas, state, ctrl, nstep=decim, state=out_state, sensordata=out_sensor, skip_checks=True
+        physics.rollout.rollout(
+            physics.models,
+            physics.datas,
+            state,
+            ctrl,
+            nstep=decim,
+            state=out_state,
+            sensordata=out_sensor,
+            skip_checks=True,
         )
         state[:] = out_state[:, -1]
     return steps * env.num_envs / (time.perf_counter() - start)

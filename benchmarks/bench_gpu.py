@@ -1,0 +1,144 @@
+"""The warp backend's figures for docs/gpu.md, in one command on a GPU machine (or, as a check, on CPU).
+
+    python benchmarks/bench_gpu.py                                   # CUDA: the full set, about 10 min
+    python benchmarks/bench_gpu.py --device cpu --worlds 16 --ppo-iterations 2 --walk-minutes 0  # a CPU check
+
+Prints one JSON object and writes it to ``--out``:
+
+- ``env``: policy steps/s of ``LocomotionEnv.step`` (physics, observations, rewards, resets) with random
+  actions, per terrain (plane, stairs) and world count (1024, 4096, 8192), on the warp backend, with the C
+  backend at 1024 for comparison; env steps are policy steps of one robot (4 physics sub-steps each);
+- ``ppo``: seconds per PPO iteration at the paper preset (4096 envs, 512-256-128) on the plane, median of the
+  iterations after the first, from RSL-RL's ``train.log``;
+- ``walk``: wall-clock seconds from the start of ``mapl train --method expert --backend warp --preset paper``
+  on the plane until linear tracking first reaches 0.7 (``metrics.csv``), or how far it got in
+  ``--walk-minutes``.
+
+The device, its name, the versions of mujoco, mujoco-warp, warp and torch go into the JSON with the figures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import platform
+import re
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import torch
+
+from mapl.sim.locomotion import make_vec_env
+
+TIMES = re.compile(r"Collection time:\s*([\d.]+)s.*?Learning time:\s*([\d.]+)s", re.S)
+TRAIN = [sys.executable, "-c", "import sys; from mapl.cli import main; sys.exit(main())", "train"]
+
+
+def env_rate(terrain: str, worlds: int, backend: str, device: str, steps: int) -> float:
+    env = make_vec_env(terrain, worlds, seed=0, device=device, **{"physics.backend": backend})
+    gen = torch.Generator().manual_seed(0)
+    actions = [(torch.rand(worlds, 12, generator=gen) * 2 - 1).to(env.device) for _ in range(4)]
+    for k in range(3):  # compile, capture the graph, warm up
+        env.step(actions[k % 4])
+    start = time.perf_counter()
+    for k in range(steps):
+        env.step(actions[k % 4])
+    if env.device.type == "cuda":
+        torch.cuda.synchronize()
+    rate = steps * worlds / (time.perf_counter() - start)
+    env.close()
+    return rate
+
+
+def ppo_seconds(device: str, iterations: int, num_envs: int | None) -> dict[str, float]:
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "run"
+        cmd = [*TRAIN, "--method", "expert", "--backend", "warp", "--device", device, "--preset", "paper",
+               "--iterations", str(iterations), "--out", str(out), "--no-progress"]  # fmt: skip
+        if num_envs:
+            cmd += ["--num-envs", str(num_envs)]
+        subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
+        times = [(float(c), float(u)) for c, u in TIMES.findall((out / "train.log").read_text())][1:] or [(0, 0)]
+    return {"collection_s": statistics.median(c for c, _ in times), "update_s": statistics.median(u for _, u in times),
+            "iteration_s": statistics.median(c + u for c, u in times), "iterations_timed": len(times)}  # fmt: skip
+
+
+def time_to_walk(device: str, minutes: float, num_envs: int | None, target: float = 0.7) -> dict[str, float | None]:
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "run"
+        cmd = [*TRAIN, "--method", "expert", "--backend", "warp", "--device", device, "--preset", "paper",
+               "--iterations", "100000", "--out", str(out), "--no-progress"]  # fmt: skip
+        if num_envs:
+            cmd += ["--num-envs", str(num_envs)]
+        start = time.time()
+        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL)
+        best, reached, steps = 0.0, None, 0
+        try:
+            while time.time() - start < minutes * 60 and proc.poll() is None:
+                time.sleep(2)
+                if not (out / "metrics.csv").is_file():
+                    continue
+                rows = list(csv.DictReader((out / "metrics.csv").open()))
+                if rows:
+                    best = max(best, max(float(r["lin_vel_tracking"]) for r in rows))
+                    steps = int(rows[-1]["env_steps"])
+                if best >= target:
+                    reached = time.time() - start
+                    break
+        finally:
+            proc.terminate()
+            proc.wait()
+    return {"seconds_to_target": reached, "target": target, "best_tracking": best, "env_steps": steps}
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
+    p.add_argument("--worlds", type=int, nargs="+", default=[1024, 4096, 8192])
+    p.add_argument("--terrains", nargs="+", default=["plane", "stairs"])
+    p.add_argument("--steps", type=int, default=200, help="timed env steps per figure")
+    p.add_argument("--ppo-iterations", type=int, default=6)
+    p.add_argument("--ppo-envs", type=int, default=None, help="default: the paper preset's 4096")
+    p.add_argument("--walk-minutes", type=float, default=5.0, help="0: skip the time-to-walk run")
+    p.add_argument("--out", type=Path, default=Path("bench_gpu.json"))
+    args = p.parse_args()
+
+    import mujoco
+    import mujoco_warp
+    import warp
+
+    result = {
+        "device": args.device,
+        "device_name": torch.cuda.get_device_name() if args.device.startswith("cuda") else platform.machine(),
+        "versions": {
+            "mujoco": mujoco.__version__,
+            "mujoco_warp": getattr(mujoco_warp, "__version__", "?"),
+            "warp": warp.__version__,
+            "torch": torch.__version__,
+        },  # fmt: skip
+        "env": [],
+    }
+    for terrain in args.terrains:
+        c_rate = env_rate(terrain, min(args.worlds), "mujoco", "cpu", args.steps)
+        result["env"].append({"terrain": terrain, "backend": "mujoco", "worlds": min(args.worlds),
+                              "steps_per_s": round(c_rate)})  # fmt: skip
+        for worlds in args.worlds:
+            rate = env_rate(terrain, worlds, "warp", args.device, args.steps)
+            result["env"].append({"terrain": terrain, "backend": "warp", "worlds": worlds, "steps_per_s": round(rate)})
+            print(json.dumps(result["env"][-1]), flush=True)
+    if args.ppo_iterations > 1:
+        result["ppo"] = ppo_seconds(args.device, args.ppo_iterations, args.ppo_envs)
+        print(json.dumps({"ppo": result["ppo"]}), flush=True)
+    if args.walk_minutes > 0:
+        result["walk"] = time_to_walk(args.device, args.walk_minutes, args.ppo_envs)
+    args.out.write_text(json.dumps(result, indent=2))
+    print(json.dumps(result))
+
+
+if __name__ == "__main__":
+    main()
