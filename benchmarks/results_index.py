@@ -4,6 +4,7 @@
     python benchmarks/results_index.py --terrain plane --rows mapl:default expert:default --plot out.png
     python benchmarks/results_index.py --terrain plane --fig6 docs/img/fig6_plane.png \
         --pairs mapl:default:score mapl:paper-plain-critic:score-tp100 lapp:potential:default
+    python benchmarks/results_index.py --add runs/cpu/stairs/mapl/s0 --setting default   # list a run
 
 Per (method, setting): seeds, env steps, linear tracking over the last ``--window`` iterations (the
 difficulty-weighted one off the plane; for runs stopped early, the last ones they have: compare those with
@@ -147,6 +148,27 @@ def markdown(table: dict[str, dict], at: list[int]) -> str:
     return "\n".join(lines)
 
 
+def add_run(run_dir: Path, setting: str, index: Path = INDEX) -> dict[str, str]:
+    """Copy a run folder's metrics.csv to docs/results/TERRAIN/METHOD-SETTING-sSEED.csv and list it in the
+    index (replacing the row of the same copy, so a run that went on can be added again)."""
+    import shutil
+
+    import yaml
+
+    config = yaml.safe_load((run_dir / "config.yaml").read_text())
+    terrain, method, seed = config["env"]["terrain"], config["method"], int(config["seed"])
+    copy = Path("docs") / "results" / terrain / f"{method}-{setting}-s{seed}.csv"
+    (ROOT / copy).parent.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(run_dir / "metrics.csv", ROOT / copy)
+    row = {"terrain": terrain, "method": method, "setting": setting, "seed": str(seed), "csv": copy.as_posix()}
+    rows = [r for r in read_index(index) if r["csv"] != row["csv"]] + [row]
+    with index.open("w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(row))
+        writer.writeheader()
+        writer.writerows(rows)
+    return row
+
+
 def _num(value: float | None, digits: int = 3) -> str:
     return "-" if value is None or np.isnan(value) else f"{value:.{digits}f}"
 
@@ -160,7 +182,13 @@ def main() -> None:
     parser.add_argument("--markdown", action="store_true", help="a Markdown table instead of JSON")
     parser.add_argument("--fig6", type=Path, default=None)
     parser.add_argument("--pairs", nargs="*", default=[], help="METHOD:WITH_PD_SETTING:WITHOUT_PD_SETTING")
+    parser.add_argument("--add", type=Path, nargs="*", default=[], help="run folders to copy into the index")
+    parser.add_argument("--setting", default="default", help="the setting name of the --add runs")
     args = parser.parse_args()
+    if args.add:
+        for run in args.add:
+            print(json.dumps(add_run(run, args.setting)))
+        return
     groups = grouped(read_index(), args.terrain)
     keys = [tuple(r.split(":", 1)) for r in args.rows] if args.rows else sorted(groups)
     table = {

@@ -58,10 +58,9 @@ _PROPRIO_TERMS: tuple[tuple[str, int, str, str], ...] = (
 )
 _VECTOR_COMPONENTS = ["x", "y", "z"]
 _COMMAND_COMPONENTS = ["lin_vel_x", "lin_vel_y", "ang_vel_yaw"]
-# The height-scan term as LocomotionEnv computes it: clip(base_z - ground_z - offset, lo, hi) * scale.
-HEIGHT_SCAN_OFFSET = 0.5
+# The height-scan term as LocomotionEnv computes it: clip(base_z - ground_z - offset, lo, hi) * scale, with
+# offset and scale from the run's env config.
 HEIGHT_SCAN_CLIP = (-1.0, 1.0)
-HEIGHT_SCAN_SCALE = 5.0
 
 
 @dataclass
@@ -179,8 +178,8 @@ def _group_terms(env: LocomotionEnv, group: str, start: int, prefix: str) -> lis
                 "stop": start + offset + num_points,
                 "size": num_points,
                 "unit": "m",
-                "scale": HEIGHT_SCAN_SCALE,
-                "sim_noise": _scale_value(env.noise_vec[offset:] / HEIGHT_SCAN_SCALE) if noisy else 0.0,
+                "scale": env.cfg.height_scan_scale,
+                "sim_noise": _scale_value(env.noise_vec[offset:] / env.cfg.height_scan_scale) if noisy else 0.0,
                 "description": "base height above the terrain at the scan points, see observation.height_scan",
             }
         )
@@ -225,9 +224,9 @@ def observation_spec(env: LocomotionEnv, groups: list[str] | tuple[str, ...] = (
             "stop": first["stop"],
             "num_points": len(points),
             "value": "clip(base_z - ground_z(point) - offset, clip[0], clip[1]) * scale",
-            "offset": HEIGHT_SCAN_OFFSET,
+            "offset": env.cfg.height_scan_offset,
             "clip": list(HEIGHT_SCAN_CLIP),
-            "scale": HEIGHT_SCAN_SCALE,
+            "scale": env.cfg.height_scan_scale,
             "unit": "m",
             "frame": "base position in xy, turned by the base yaw only (no roll or pitch); x forward, y left",
             "x": [float(v) for v in xs],

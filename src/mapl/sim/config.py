@@ -112,6 +112,9 @@ class EnvConfig:
     num_envs: int = 1024
     episode_length_s: float = 20.0
     height_scan: bool | None = None  # None: on for uneven terrains, off on the plane
+    # the scan term is clip(base_z - ground_z - offset, -1, 1) * scale (Legged Gym: offset 0.5, scale 5)
+    height_scan_offset: float = 0.5
+    height_scan_scale: float = 5.0
     max_roll: float = 0.8
     max_pitch: float = 1.0
     reset_xy_range: float = 1.0

@@ -156,7 +156,7 @@ class LocomotionEnv(VecEnv):
         vec[6:9] = nz.gravity
         vec[12:24] = nz.dof_pos
         vec[24:36] = nz.dof_vel * 0.05
-        vec[48:] = nz.height * 5.0
+        vec[48:] = nz.height * self.cfg.height_scan_scale
         self.noise_vec = vec * nz.level
         self.obs_scale = np.concatenate(
             [np.full(3, 2.0), np.full(3, 0.25), np.ones(3), [2.0, 2.0, 0.25], np.ones(12), np.full(12, 0.05)]
@@ -439,8 +439,8 @@ class LocomotionEnv(VecEnv):
         if len(self.scan_points):
             heights = self.terrain.sample_heights(self.base_pos[sel, :2], self.yaw[sel], self.scan_points)
             scan = buf[:, 48:]
-            np.subtract(self.base_pos[sel, 2:3] - 0.5, heights, out=scan)
-            np.multiply(np.clip(scan, -1.0, 1.0, out=scan), 5.0, out=scan)
+            np.subtract(self.base_pos[sel, 2:3] - self.cfg.height_scan_offset, heights, out=scan)
+            np.multiply(np.clip(scan, -1.0, 1.0, out=scan), self.cfg.height_scan_scale, out=scan)
         clip = self.cfg.physics.clip_observations
         return np.clip(buf, -clip, clip, out=buf)
 
