@@ -148,18 +148,18 @@ def test_spec_layout_rebuilds_the_env_observations(run):
         np.testing.assert_allclose(rebuild_observations(env, spec), env.get_observations()["critic"], atol=1e-5)
     finally:
         env.close()
-    stairs = make_vec_env(
-        "stairs",
-        2,
-        **{"terrain_grid.num_cols": 2, "terrain_grid.border_size": 5, "physics.num_threads": 1, "noise.enabled": False},
-    )
-    try:
-        stairs.step(torch.zeros(2, 12))
-        spec = observation_spec(stairs)
-        assert spec["dim"] == stairs.num_obs == 48 + 187 and spec["height_scan"]["num_points"] == 187
-        np.testing.assert_allclose(rebuild_observations(stairs, spec), stairs.get_observations()["critic"], atol=1e-5)
-    finally:
-        stairs.close()
+    grid = {"terrain_grid.num_cols": 2, "terrain_grid.border_size": 5, "physics.num_threads": 1, "noise.enabled": False}
+    for scan in ({}, {"height_scan_offset": 0.3, "height_scan_scale": 1.0}):  # Legged Gym's term, then another
+        stairs = make_vec_env("stairs", 2, **grid, **scan)
+        try:
+            stairs.step(torch.zeros(2, 12))
+            spec = observation_spec(stairs)
+            assert spec["dim"] == stairs.num_obs == 48 + 187 and spec["height_scan"]["num_points"] == 187
+            assert spec["height_scan"]["offset"] == scan.get("height_scan_offset", 0.5)
+            np.testing.assert_allclose(rebuild_observations(stairs, spec), stairs.get_observations()["critic"],
+                                       atol=1e-5)  # fmt: skip
+        finally:
+            stairs.close()
 
 
 def test_export_with_a_chosen_checkpoint_and_folder(run, tmp_path, capsys):

@@ -71,6 +71,20 @@ def test_train_on_uneven_terrain_logs_curriculum(tmp_path):
     assert 0.0 <= summary["lin_vel_tracking_weighted"] <= summary["lin_vel_tracking"] <= 1.0
 
 
+def test_the_cpu_preset_trains_blind_off_the_plane_unless_told_otherwise(tmp_path):
+    import yaml
+
+    def scan(name, *extra):
+        run = tmp_path / name
+        assert main(["train", "--iterations", "0", "--num-envs", "2", "--out", str(run), "--no-progress", *extra]) == 0
+        return yaml.safe_load((run / "config.yaml").read_text())["env"]["height_scan"]
+
+    assert scan("stairs-cpu", "--terrain", "stairs") is False
+    assert scan("stairs-scan", "--terrain", "stairs", "--set", "env.height_scan=true") is True
+    assert scan("stairs-paper", "--terrain", "stairs", "--preset", "paper") is True  # Legged Gym's observation
+    assert scan("plane-cpu", "--terrain", "plane") is False
+
+
 def test_resume_continues_the_terrain_curriculum(tmp_path, monkeypatch):
     from mapl.sim.locomotion import LocomotionEnv
 

@@ -47,7 +47,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", type=Path, default=None, help="run folder (default: runs/METHOD-TERRAIN-sSEED)")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its latest checkpoint")
-    p.add_argument("--preset", choices=("cpu", "paper"), default="cpu", help="PPO preset (docs/training.md)")
+    p.add_argument(
+        "--preset",
+        choices=("cpu", "paper"),
+        default="cpu",
+        help="PPO preset (docs/training.md); 'cpu' also trains blind (no height scan) on uneven terrain",
+    )
     p.add_argument("--device", default="cpu", help="torch device for the policy and tensors")
     p.add_argument(
         "--backend",
@@ -157,7 +162,7 @@ def build_run_config(args: argparse.Namespace) -> dict[str, Any]:
     from mapl.sim.config import make_env_config
     from mapl.sim.physics import require_backend
     from mapl.training import run_dir as rd
-    from mapl.training.ppo_config import make_train_config, preset_num_envs
+    from mapl.training.ppo_config import make_train_config, preset_env_overrides, preset_num_envs
 
     file_cfg = load_config_file(args.config)
     cli_cfg = parse_overrides(args.overrides)
@@ -169,7 +174,8 @@ def build_run_config(args: argparse.Namespace) -> dict[str, Any]:
     if num_envs is None:
         num_envs = preset_num_envs(args.preset)
     env_over.pop("terrain", None)
-    env_over["physics"] = {"backend": args.backend, **env_over.get("physics", {})}  # --set/--config win
+    env_over = deep_merge(preset_env_overrides(args.preset, args.terrain), env_over)  # --set/--config win
+    env_over["physics"] = {"backend": args.backend, **env_over.get("physics", {})}
     env_cfg = make_env_config(args.terrain, typed_value("env.num_envs", 0, num_envs), **env_over)
     require_backend(env_cfg.physics.backend)  # before anything is written
     train_cfg = make_train_config(args.preset, **train_over)

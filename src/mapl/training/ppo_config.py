@@ -52,6 +52,19 @@ PRESETS: dict[str, tuple[int, dict[str, Any]]] = {
 }
 
 
+#: preset -> env settings it changes off the plane. The CPU preset's policy and critic are blind on uneven terrain
+#: (proprioception only): with Legged Gym's 187-point height scan MAPL did not learn on waves within 300
+#: iterations at 1024 envs, and learned at once without it (docs/training.md, "Uneven terrain on two cores").
+ROUGH_ENV: dict[str, dict[str, Any]] = {"paper": {}, "cpu": {"height_scan": False}}
+
+
+def preset_env_overrides(preset: str, terrain: str) -> dict[str, Any]:
+    """The env settings ``preset`` changes on ``terrain`` (a user's --set or --config wins over them)."""
+    if preset not in PRESETS:
+        raise ConfigError(f"unknown PPO preset {preset!r}: choose one of {', '.join(PRESETS)}")
+    return {} if terrain == "plane" else copy.deepcopy(ROUGH_ENV[preset])
+
+
 def deep_merge(base: dict, extra: dict) -> dict:
     """Merge ``extra`` into ``base`` recursively (dicts merge, anything else replaces); returns ``base``."""
     for key, value in extra.items():
