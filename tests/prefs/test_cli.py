@@ -54,7 +54,7 @@ class FakeEnv:
 
 def test_collect_random_actions(tmp_path, monkeypatch, capsys):
     envs = []
-    monkeypatch.setattr(mapl, "make_vec_env", lambda terrain, n, seed=0: envs.append(FakeEnv(n)) or envs[-1])
+    monkeypatch.setattr(mapl, "make_vec_env", lambda terrain, n, seed=0, **kw: envs.append(FakeEnv(n)) or envs[-1])
     out = tmp_path / "t.npz"
     assert main(["collect", "--num-envs", "3", "--steps", "130", "--horizon", "60", "--out", str(out)]) == 0
     buf = TrajectoryBuffer.load(out)
@@ -67,7 +67,7 @@ def test_collect_random_actions(tmp_path, monkeypatch, capsys):
 def test_collect_with_a_policy_checkpoint(tmp_path, monkeypatch):
     import mapl.training.checkpoints as ckpt
 
-    monkeypatch.setattr(mapl, "make_vec_env", lambda terrain, n, seed=0: FakeEnv(n))
+    monkeypatch.setattr(mapl, "make_vec_env", lambda terrain, n, seed=0, **kw: FakeEnv(n))
     monkeypatch.setattr(ckpt, "check_checkpoint", lambda path: path)
     seen = []
     monkeypatch.setattr(ckpt, "load_inference_policy", lambda path, env: seen.append(path) or (

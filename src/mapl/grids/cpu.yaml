@@ -1,7 +1,7 @@
-# The paper's main result at CPU scale (docs/training.md, "Rough terrain on two cores"): every method on the
-# four terrains with the CPU preset (1024 envs, 128x3 nets), each with its shipped defaults: 400 PPO
-# iterations (9.83 M env steps) on the plane, 800 (19.7 M) on the uneven terrains, where the curriculum
-# needs the extra time. About 40 min per 400 iterations with two runs side by side on 2 cores (one thread each).
+# The paper's main result at CPU scale (docs/training.md, "Uneven terrain on two cores"): every method on the
+# four terrains with the CPU preset (1024 envs, 128x3 nets; blind off the plane), each with its shipped
+# defaults: 400 PPO iterations (9.83 M env steps) on the plane, 800 (19.7 M) on the uneven terrains, where the
+# curriculum needs the extra time (one row per 20 s episode at most). About 40 min per 400 iterations with two runs side by side on 2 cores (one thread each).
 # Offline: the rule teacher stands in for the LLM and LLM Reward uses the hand-written example function, so
 # these are learning results of the pipeline, not LLM results.
 #   mapl sweep cpu --jobs 2 --threads 1 && mapl report runs/cpu
