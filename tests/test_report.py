@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import json
+import shutil
+
 import pytest
 import yaml
 
@@ -62,6 +65,20 @@ def test_report_has_every_figure_and_table_as_valid_pngs(sweep_dir):
     assert "not** LLM results" in report  # the rule teacher's numbers are labelled as such
     assert "Not produced" not in report
     assert "## Fixed terrain levels" in report and "| stairs | Expert | 1 | " in report and "| level 9 |" in report
+
+
+def test_report_names_the_runs_short_of_their_budget(sweep_dir, tmp_path):
+    manifest = json.loads((sweep_dir / "sweep.json").read_text())
+    for entry in manifest["runs"]:
+        if entry["run_id"] == "stairs/expert/s0":
+            entry["iterations"] = 5  # as if its experiment's budget had been raised since it ran
+    copy = tmp_path / "runs"
+    shutil.copytree(sweep_dir, copy, ignore=shutil.ignore_patterns("report"))
+    (copy / "sweep.json").write_text(json.dumps(manifest))
+    assert main(["report", str(copy)]) == 0
+    report = (copy / "report" / "report.md").read_text()
+    assert "Not yet at their budget" in report and "`stairs/expert/s0` (2 of 5)" in report
+    assert "`plane/expert/s0`" not in report.split("Not yet at their budget")[1].split("\n")[0]
 
 
 def test_report_refuses_a_folder_without_a_sweep(tmp_path, capsys):

@@ -164,6 +164,17 @@ def accuracy_table(runs_dir: Path) -> tuple[list[str], dict[str, Any] | None]:
     return lines, data
 
 
+def unfinished(sweep: F.SweepRuns, manifest: dict[str, Any]) -> list[tuple[str, int, int]]:
+    """(run id, iterations done, budget) of the runs with results that have not reached their budget."""
+    budget = {e["run_id"]: e.get("iterations", manifest.get("iterations")) for e in manifest["runs"]}
+    out = []
+    for run in sweep.runs:
+        done = len(sweep.metrics(run).get("iteration", []))
+        if isinstance(budget.get(run.run_id), int) and done < budget[run.run_id]:
+            out.append((run.run_id, done, budget[run.run_id]))
+    return out
+
+
 def budgets(manifest: dict[str, Any]) -> str:
     """The runs' PPO budgets ('400', or '400/800' when experiments set their own)."""
     default = manifest.get("iterations")
@@ -189,11 +200,15 @@ def write_report(runs_dir: Path, out_dir: Path | None = None) -> Path:
         f"Produced by `{sweep_cmd}` then `{report_cmd}`, on {platform.node() or 'this machine'} "
         f"({os.cpu_count()} CPU cores, {platform.machine()}, {platform.python_implementation()} "
         f"{platform.python_version()}), {time.strftime('%Y-%m-%d %H:%M')}.",
-        f"{len(sweep.runs)} finished runs of {budgets(manifest)} PPO iterations; teachers: "
+        f"{len(sweep.runs)} runs with results, budgets of {budgets(manifest)} PPO iterations; teachers: "
         + ", ".join(f"{k} ({v} runs)" for k, v in sorted(kinds.items()))
         + ".",
         "",
     ]
+    short = unfinished(sweep, manifest)
+    if short:
+        listed = ", ".join(f"`{run_id}` ({done} of {budget})" for run_id, done, budget in short)
+        lines += [f"Not yet at their budget (their curves and numbers stop where they are): {listed}.", ""]
     if "rule" in kinds or "hand-written reward code" in kinds:
         lines += [
             "> The offline rule teacher is a scripted stand-in for an LLM and the LLM Reward runs here use a",
