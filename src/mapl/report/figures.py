@@ -172,7 +172,7 @@ def training_curves(sweep: SweepRuns, out: Path) -> list[str]:
                            color=COLORS[method], linestyle="--" if method == "expert" else "-")  # fmt: skip
         return used
 
-    return _per_terrain(sweep, out, sweep.terrains(), draw)
+    return _per_terrain(sweep, out, sweep.terrains(), draw, "linear tracking (x (d+1)/10 off the plane)")
 
 
 def terrain_levels(sweep: SweepRuns, out: Path) -> list[str]:
