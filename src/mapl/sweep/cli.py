@@ -19,8 +19,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "Run every training (then evaluation) of a grid file in its own run folder under the grid's runs_dir. "
             "Finished runs are skipped and interrupted ones resumed, so the same command continues a stopped "
             "sweep. Shipped grids: 'smoke' (every method and figure, tiny, for a laptop), 'cpu' (the main result "
-            "on four terrains at CPU scale, about 40 min a run on 2 cores) and 'paper' (the paper's full grid, "
-            "sized for GPUs or a cluster). Then: mapl report RUNS_DIR."
+            "on four terrains at CPU scale, about 40 min per 400 iterations on 2 cores) and 'paper' (the paper's "
+            "full grid, sized for GPUs or a cluster). Then: mapl report RUNS_DIR."
         ),
         formatter_class=DefaultsHelpFormatter,
     )
