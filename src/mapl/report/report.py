@@ -20,6 +20,7 @@ from mapl.errors import ConfigError
 from mapl.files import check_output_folder, read_json, read_yaml
 from mapl.report import figures as F
 from mapl.run_folder import RunFolder
+from mapl.sweep.grid import format_budgets
 from mapl.sweep.runner import SWEEP_FILE
 
 REPORT_FILE = "report.md"
@@ -178,8 +179,8 @@ def unfinished(sweep: F.SweepRuns, manifest: dict[str, Any]) -> list[tuple[str, 
 def budgets(manifest: dict[str, Any]) -> str:
     """The runs' PPO budgets ('400', or '400/800' when experiments set their own)."""
     default = manifest.get("iterations")
-    found = {e.get("iterations", default) for e in manifest["runs"] if not e["run_id"].startswith("job:")}
-    return "/".join(str(n) for n in sorted(v for v in found if isinstance(v, int))) or str(default)
+    found = [e.get("iterations", default) for e in manifest["runs"] if not e["run_id"].startswith("job:")]
+    return format_budgets(v for v in found if isinstance(v, int)) or str(default)
 
 
 def write_report(runs_dir: Path, out_dir: Path | None = None) -> Path:

@@ -177,14 +177,19 @@ class LocomotionEnv(VecEnv):
 
     def reset(self) -> TensorDict:
         """Reset every env (new episode, new commands) and return the observations."""
-        all_ids = np.arange(self.num_envs)
         if self.terrain is not None:
             grid = self.cfg.terrain_grid
-            levels, cols = assign_tiles(self.num_envs, grid.num_cols, self.rng, self.cfg.max_init_level, grid.num_rows)
-            self.terrain_levels[:], self.terrain_cols[:] = levels, cols
-            self.env_origins[:] = self.terrain.env_origins(levels, cols)
-            self.terrain_types[:] = self.column_codes[cols]
-        self._reset_envs(all_ids, curriculum=False)
+            self._place_on_tiles(*assign_tiles(self.num_envs, grid.num_cols, self.rng, self.cfg.max_init_level,
+                                               grid.num_rows))  # fmt: skip
+        return self._reset_all()
+
+    def _place_on_tiles(self, levels: np.ndarray, cols: np.ndarray) -> None:
+        self.terrain_levels[:], self.terrain_cols[:] = levels, cols
+        self.terrain_types[:] = self.column_codes[self.terrain_cols]
+        self.env_origins[:] = self.terrain.env_origins(self.terrain_levels, self.terrain_cols)
+
+    def _reset_all(self) -> TensorDict:
+        self._reset_envs(np.arange(self.num_envs), curriculum=False)
         self._refresh_state()
         self._apply_heading()
         self.obs_buf = self._compute_observations()
@@ -483,14 +488,8 @@ class LocomotionEnv(VecEnv):
         for name, values, size in (("level", levels, grid.num_rows), ("column", cols, grid.num_cols)):
             if not np.issubdtype(values.dtype, np.integer) or values.min() < 0 or values.max() >= size:
                 raise ConfigError(f"terrain {name}s must be integers in 0..{size - 1}")
-        self.terrain_levels[:], self.terrain_cols[:] = levels, cols
-        self.terrain_types[:] = self.column_codes[self.terrain_cols]
-        self.env_origins[:] = self.terrain.env_origins(self.terrain_levels, self.terrain_cols)
-        self._reset_envs(np.arange(self.num_envs), curriculum=False)
-        self._refresh_state()
-        self._apply_heading()
-        self.obs_buf = self._compute_observations()
-        return self.obs_buf
+        self._place_on_tiles(levels, cols)
+        return self._reset_all()
 
     def hold_yaw_rate(self, yaw_rate: float) -> TensorDict:
         """Keep a fixed yaw-rate command (without heading mode ``fix_commands`` zeroes it at every resample);

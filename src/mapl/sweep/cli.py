@@ -40,14 +40,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run_sweep)
 
 
-def budgets(runs) -> str:
-    """The runs' PPO budgets, e.g. '400' or '400/800'."""
-    return "/".join(str(n) for n in sorted({r.iterations for r in runs})) or "0"
-
-
 def run_sweep(args: argparse.Namespace) -> int:
     from mapl.files import check_output_folder
-    from mapl.sweep.grid import load_grid
+    from mapl.sweep.grid import format_budgets, load_grid
     from mapl.sweep.runner import check_failures, run_grid, run_status
 
     grid = load_grid(args.grid, args.runs_dir)
@@ -56,8 +51,9 @@ def run_sweep(args: argparse.Namespace) -> int:
     runs = [r for r in grid.runs if args.only is None or args.only in r.run_id]
     states = [run_status(grid.runs_dir / r.run_id, r.iterations, grid.eval is not None) for r in runs]
     counts = {s: states.count(s) for s in ("done", "eval", "resume", "new")}
+    budgets = format_budgets(r.iterations for r in runs) or 0
     print(f"grid {grid.name}: {len(runs)} runs in {grid.runs_dir} ({', '.join(f'{v} {k}' for k, v in counts.items())})"
-          f"; {len(grid.jobs)} other jobs; {budgets(runs)} iterations per run")  # fmt: skip
+          f"; {len(grid.jobs)} other jobs; {budgets} iterations per run")  # fmt: skip
     if args.dry_run:
         for run, state in zip(runs, states, strict=True):
             print(f"  {state:7s} {run.run_id:40s} {run.iterations:6d}  {' '.join(run.args)}")

@@ -116,6 +116,11 @@ def _keys(data: Any, allowed: set[str], where: str) -> dict:
     return data
 
 
+def format_budgets(iterations) -> str:
+    """PPO budgets as a user reads them: '400', or '400/800' when experiments set their own."""
+    return "/".join(str(n) for n in sorted(set(iterations)))
+
+
 def _positive_int(value: Any, where: str) -> int:
     if isinstance(value, bool) or not isinstance(value, int) or value < 1:
         raise ConfigError(f"{where} must be a positive integer")
