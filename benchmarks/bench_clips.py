@@ -16,8 +16,8 @@ import statistics
 import time
 from pathlib import Path
 
-from mapl.prefs.buffer import RUN_TRAJECTORY_FILE, TrajectoryBuffer
 from mapl.training import run_dir as rd
+from mapl.trajectories.buffer import RUN_TRAJECTORY_FILE, TrajectoryBuffer
 from mapl.video.replay import TrajectoryClips, run_terrain
 
 
@@ -42,7 +42,7 @@ def main() -> None:
     finally:
         clips.close()
     result = {
-        "terrain": config["env"]["terrain"],
+        "terrain": config.env.terrain,
         "first_clip_s": round(times[0], 3),
         "setup_s": round(setup, 3),
         "median_clip_s": round(statistics.median(times[1:] or times), 3),

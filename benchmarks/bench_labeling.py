@@ -21,15 +21,15 @@ from pathlib import Path
 
 import numpy as np
 
-from mapl.prefs.labeler import Labeler, LabelSettings
-from mapl.prefs.llm import LLMConfig, LLMTeacher
-from mapl.prefs.loopback import LoopbackLLM
-from mapl.prefs.objectives import load_objectives
-from mapl.prefs.prompts import PairBatch, build_queries
-from mapl.prefs.rule_teacher import RuleTeacher
-from mapl.prefs.store import LabelStore
-from mapl.prefs.trajectory import META_FIELDS, TrajectoryBatch
+from mapl.dev.loopback import LoopbackLLM
+from mapl.objectives.prompts import PairBatch, build_queries
+from mapl.objectives.spec import load_objectives
 from mapl.sim.features import FEATURES
+from mapl.store.label_store import LabelStore
+from mapl.teachers.labeler import Labeler, LabelSettings
+from mapl.teachers.llm import LLMConfig, LLMTeacher
+from mapl.teachers.rule_teacher import RuleTeacher
+from mapl.trajectories.recorder import META_FIELDS, TrajectoryBatch
 
 
 def synthetic(n: int, seed: int) -> dict[str, np.ndarray]:

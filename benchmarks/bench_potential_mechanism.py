@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from mapl.methods.mapl import load_scorer, mapl_config_from_dict
+from mapl.methods.mapl import load_scorer
 from mapl.rewards.learned import LAMBDA_PRESETS, LearnedReward, resolve_lambdas
 from mapl.run_folder import RunFolder
 from mapl.sim.locomotion import LocomotionEnv
@@ -33,11 +33,11 @@ from mapl.training.checkpoints import load_inference_policy
 
 def roll_out(run: Path, envs: int, steps: int, seed: int, threads: int) -> dict[str, np.ndarray]:
     config = rd.load_config(run)
-    env_dict = dict(config["env"], num_envs=envs)
+    env_dict = dict(rd.env_config_to_dict(config.env), num_envs=envs)
     env_dict["physics"] = dict(env_dict.get("physics", {}), num_threads=threads)
     env_dict["domain_rand"] = dict(env_dict.get("domain_rand", {}), push_robots=False)
     env = LocomotionEnv(rd.env_config_from_dict(env_dict), seed=seed)
-    cfg = mapl_config_from_dict(config.get("mapl"))
+    cfg = config.mapl
     scorer = load_scorer(RunFolder(run).scorer)
     lambdas = resolve_lambdas(scorer.objectives, cfg.lambdas or LAMBDA_PRESETS[env.cfg.terrain])
     reward = LearnedReward(scorer, lambdas, envs, cfg.horizon // cfg.states, mode="score")

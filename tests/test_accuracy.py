@@ -8,15 +8,15 @@ import numpy as np
 import pytest
 
 from mapl.cli import main
+from mapl.dev.loopback import LoopbackLLM
 from mapl.eval import ranking
-from mapl.prefs.buffer import TrajectoryBuffer
-from mapl.prefs.labeler import LabelSettings
-from mapl.prefs.loopback import LoopbackLLM
-from mapl.prefs.rule_teacher import RuleTeacher
-from mapl.prefs.store import LabelStore
-from mapl.prefs.trajectory import META_FIELDS, TrajectoryBatch
 from mapl.sim.features import FEATURES
 from mapl.sim.state_record import empty_record
+from mapl.store.label_store import LabelStore
+from mapl.teachers.labeler import LabelSettings
+from mapl.teachers.rule_teacher import RuleTeacher
+from mapl.trajectories.buffer import TrajectoryBuffer
+from mapl.trajectories.recorder import META_FIELDS, TrajectoryBatch
 
 EXACT = ["--rule-error-rate", "all=0", "--rule-sample-flip-rate", "0"]
 SMALL = ["--pairs", "20", "--num-envs", "40", "--no-progress"]

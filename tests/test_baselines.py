@@ -11,12 +11,12 @@ import torch
 import yaml
 
 from mapl.cli import main
+from mapl.dev.loopback import LoopbackLLM
 from mapl.methods.llm_reward import CodeReward
 from mapl.methods.mapl import load_scorer
 from mapl.methods.sandbox import RewardSandbox
-from mapl.prefs.loopback import LoopbackLLM
-from mapl.prefs.store import LabelStore
 from mapl.sim.state_record import FIELDS, empty_record
+from mapl.store.label_store import LabelStore
 
 from .test_mapl import TINY
 from .tiny_runs import TINY_PPO
@@ -71,17 +71,17 @@ def test_every_ablation_switch_reaches_the_resolved_config(tmp_path):
         "--reward-mode", "score", "--update-every", "7", "--query", "mosq", "--rule-error-rate", "velocity=0.05",
         "--set", "mapl.scorer_train.soft_labels=true",
     ]  # fmt: skip
-    cfg = build_run_config(parser.parse_args(["train", *switches]))["mapl"]
+    cfg = build_run_config(parser.parse_args(["train", *switches])).to_dict()["mapl"]
     assert cfg["objectives"] == ["velocity", "stability"]
     assert cfg["lambdas"] == {"velocity": 2.0, "stability": 0.5}
     assert (cfg["buffer_size"], cfg["initial_pairs"], cfg["pairs_per_update"], cfg["votes"]) == (300, 120, 60, 5)
     assert (cfg["reward_mode"], cfg["update_every"], cfg["query"]) == ("score", 7, "mosq")
     assert cfg["teacher"]["error_rates"] == {"velocity": 0.05} and cfg["scorer_train"]["soft_labels"] is True
     llm = build_run_config(parser.parse_args(["train", "--method", "lapp", "--llm-base-url", "http://x/v1",
-                                              "--llm-model", "my-model"]))["mapl"]  # fmt: skip
+                                              "--llm-model", "my-model"])).to_dict()["mapl"]  # fmt: skip
     assert llm["teacher"]["kind"] == "llm" and llm["teacher"]["model"] == "my-model"
     code = build_run_config(parser.parse_args(["train", "--method", "llm-reward", "--reward-mode", "potential",
-                                               "--objectives", "velocity"]))["llm_reward"]  # fmt: skip
+                                               "--objectives", "velocity"])).to_dict()["llm_reward"]  # fmt: skip
     assert code["reward_mode"] == "potential" and code["objectives"] == ["velocity"]
 
 

@@ -18,14 +18,14 @@ import torch
 
 from mapl.cli import build_parser, main
 from mapl.errors import ConfigError, MaplError, typed_value
-from mapl.prefs.buffer import TrajectoryBuffer
-from mapl.prefs.objectives import builtin_dir
-from mapl.prefs.store import LabelStore
+from mapl.objectives.spec import builtin_dir
+from mapl.store.label_store import LabelStore
 from mapl.training import run_dir as rd
 from mapl.training.checkpoints import read_checkpoint
 from mapl.training.cli import build_run_config
+from mapl.trajectories.buffer import TrajectoryBuffer
 
-from .prefs.helpers import batch, filled_store
+from .preferences.helpers import batch, filled_store
 from .tiny_runs import TINY_PPO
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"

@@ -46,7 +46,7 @@ def exported(run):
 
 
 def make_env(run, num_envs=8, **overrides) -> LocomotionEnv:
-    env_dict = dict(rd.load_config(run)["env"], num_envs=num_envs)
+    env_dict = dict(rd.env_config_to_dict(rd.load_config(run).env), num_envs=num_envs)
     env_dict["physics"] = dict(env_dict["physics"], num_threads=1)
     for key, value in overrides.items():
         env_dict[key] = dict(env_dict[key], **value)

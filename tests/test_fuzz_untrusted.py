@@ -18,7 +18,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from mapl.methods.reward_code import MAX_CODE_CHARS, RewardCodeError, extract_code, validate
-from mapl.prefs.parsing import MAX_REPLY_CHARS, TOO_LARGE, WRONG_LENGTH, parse_reply
+from mapl.teachers.parsing import MAX_REPLY_CHARS, TOO_LARGE, WRONG_LENGTH, parse_reply
 
 EXAMPLES = int(os.environ.get("MAPL_FUZZ_EXAMPLES", "300"))
 FUZZ = settings(max_examples=EXAMPLES, deadline=None, suppress_health_check=list(HealthCheck))

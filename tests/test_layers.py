@@ -8,7 +8,8 @@ from pathlib import Path
 import mapl
 
 ROOT = Path(mapl.__file__).parent
-LAYERS = ("base", "task", "preferences", "learning", "running", "methods", "commands")
+LAYERS = ("base", "task", "preferences", "learning", "config", "running", "methods", "commands")
+PREFERENCES = ("trajectories", "objectives", "teachers", "store", "prefs", "dev")
 RUNNING = ("training", "eval", "report", "video", "export", "sweep")
 LEARNING = ("rewards/learned.py", "rewards/wrapper.py", "rewards/value_baseline.py")
 #: Imports that point up by design: the method registry is a leaf of names and lazily imported builders.
@@ -24,9 +25,11 @@ def layer(rel: str, source: str) -> str:
         return "methods"
     if parts[0] in RUNNING:
         return "running"
+    if parts[0] == "config":
+        return "config"
     if parts[0] == "scoring" or rel in LEARNING:
         return "learning"
-    if parts[0] == "prefs":
+    if parts[0] in PREFERENCES:
         return "preferences"
     if parts[0] in ("sim", "rewards") or rel == "__init__.py":  # the package root: its version and make_vec_env
         return "task"

@@ -14,8 +14,8 @@ import pytest
 import torch
 
 from mapl.cli import main
-from mapl.prefs.store import LabelStore
 from mapl.sim.features import STATE_DIM
+from mapl.store.label_store import LabelStore
 
 from .tiny_runs import TINY_PPO
 
@@ -97,6 +97,18 @@ def test_a_privileged_critic_run_trains_resumes_and_evaluates_on_a_bare_env(tmp_
     assert main(["eval", str(run), "--num-envs", "2", "--steps", "20", "--commands", "0.5",
                  "--posture-envs", "0", "--out", str(out)]) == 0  # fmt: skip
     assert json.loads(out.read_text())["velocity_error"]
+
+
+def test_a_reward_floor_run_earns_no_negative_reward_and_resumes_with_the_same_floor(tmp_path):
+    run = tmp_path / "floor"
+    flags = [*TINY, "--reward-mode", "score", "--set", "mapl.reward_floor=0.2"]
+    assert main(["train", "--iterations", "3", "--out", str(run), *flags]) == 0
+    with (run / "metrics.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert all(float(r["reward_mean"]) >= 0 for r in rows) and any(float(r["reward_mean"]) > 0 for r in rows)
+    assert main(["train", "--resume", "--iterations", "1", "--out", str(run), "--no-progress"]) == 0
+    with (run / "metrics.csv").open() as fh:
+        assert float(list(csv.DictReader(fh))[-1]["reward_mean"]) >= 0  # the floor is set again on resume
 
 
 @pytest.mark.slow

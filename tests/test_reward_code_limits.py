@@ -11,8 +11,8 @@ import json
 import pytest
 
 from mapl.cli import main
+from mapl.dev.loopback import LoopbackLLM
 from mapl.methods.reward_code import RewardCodeError, extract_code, validate
-from mapl.prefs.loopback import LoopbackLLM
 from mapl.sim.state_record import FIELDS
 
 from .test_baselines import GOOD, llm_args

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import torch
 
+from mapl.config.methods import mapl_config_from_dict
 from mapl.errors import ConfigError
 from mapl.rewards.learned import LAMBDA_PRESETS, LearnedReward, resolve_lambdas
 from mapl.scoring.model import PreferenceScorer, ScorerConfig
@@ -172,6 +173,24 @@ def test_a_fall_can_end_in_potential_zero_and_a_time_out_keeps_its_own():
         LearnedReward(model, lambdas, num_envs=2, interval=3, terminal_potential="min")
 
 
+def test_a_reward_floor_makes_all_but_the_lowest_states_earn_more_than_a_fall():
+    model = PreferenceScorer(ScorerConfig(**SMALL)).eval()
+    reference = torch.randn(4000, STATE_DIM) * 2
+    model.normalise_heads(reference)
+    reward = LearnedReward(model, np.array([1.5, 1.0, 0.1], np.float32), num_envs=8, interval=3, mode="score")
+    plain = reward.potential(reference.numpy())
+    assert (plain < 0).mean() > 0.3  # z-scored heads: many states earn less than the 0 of a fall
+    reward.set_floor(reference.numpy(), 0.05)
+    floored = reward.potential(reference.numpy())
+    assert floored.min() == 0.0 and abs((floored == 0).mean() - 0.05) < 0.01
+    np.testing.assert_allclose(floored[plain > reward.floor], (plain - reward.floor)[plain > reward.floor])
+    reward.set_floor(reference.numpy(), None)
+    np.testing.assert_allclose(reward.potential(reference.numpy()), plain)
+    for bad in (1.0, -0.1, "low", True):
+        with pytest.raises(ConfigError, match="reward_floor"):
+            mapl_config_from_dict({"reward_floor": bad})
+
+
 def test_live_features_sum_a_trailing_window_within_the_episode():
     rng = np.random.default_rng(2)
     live = LiveStateFeatures(1, interval=3)
@@ -205,11 +224,11 @@ def test_offline_and_online_features_give_the_same_state_vectors_on_one_rollout(
     """Downsampled trajectories (what the scorer trains on) and the live record (what it scores in PPO)."""
     import torch
 
-    from mapl.prefs.buffer import TrajectoryBuffer
-    from mapl.prefs.trajectory import TrajectoryRecorder
     from mapl.sim.config import make_env_config
     from mapl.sim.features import interval_edges
     from mapl.sim.locomotion import LocomotionEnv
+    from mapl.trajectories.buffer import TrajectoryBuffer
+    from mapl.trajectories.recorder import TrajectoryRecorder
 
     env = LocomotionEnv(make_env_config("plane", 4, physics={"num_threads": 1}), seed=4)
     buffer = TrajectoryBuffer(100)

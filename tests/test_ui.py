@@ -11,17 +11,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from mapl.dev.loopback import LoopbackLLM
 from mapl.errors import ConfigError
-from mapl.prefs.labeler import Labeler, LabelSettings
-from mapl.prefs.llm import LLMConfig, LLMTeacher
-from mapl.prefs.loopback import LoopbackLLM
-from mapl.prefs.objectives import load_objectives
-from mapl.prefs.prompts import build_queries
-from mapl.prefs.rule_teacher import RuleTeacher
-from mapl.prefs.store import LabelRows, LabelStore
+from mapl.objectives.prompts import build_queries
+from mapl.objectives.spec import load_objectives
+from mapl.store.label_store import LabelRows, LabelStore
+from mapl.teachers.labeler import Labeler, LabelSettings
+from mapl.teachers.llm import LLMConfig, LLMTeacher
+from mapl.teachers.rule_teacher import RuleTeacher
 from mapl.ui.server import make_server
 
-from .prefs.helpers import filled_store
+from .preferences.helpers import filled_store
 
 HOSTILE = '<script>window.pwned=1</script><img src=x onerror="window.pwned=2">'
 

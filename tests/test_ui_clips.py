@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import threading
 import time
@@ -12,15 +13,14 @@ import pytest
 import torch
 
 from mapl.errors import ConfigError
-from mapl.prefs.buffer import TrajectoryBuffer
-from mapl.prefs.store import LabelStore
-from mapl.prefs.trajectory import REPLAY_STRIDE, TrajectoryRecorder
 from mapl.sim.config import make_env_config
 from mapl.sim.locomotion import LocomotionEnv
-from mapl.training import run_dir as rd
+from mapl.store.label_store import LabelStore
+from mapl.trajectories.buffer import TrajectoryBuffer
+from mapl.trajectories.recorder import REPLAY_STRIDE, TrajectoryRecorder
 from mapl.ui.server import make_server
 
-from .prefs.helpers import batch
+from .preferences.helpers import batch
 from .test_ui import make_run, request
 from .test_video import require_gl
 
@@ -49,17 +49,17 @@ def test_trajectories_keep_the_joint_states_of_every_other_step_ending_on_the_la
 
 
 def test_a_run_config_rebuilds_the_terrain_the_trajectories_were_recorded_on(tmp_path):
+    from mapl.config.run import RunConfig
     from mapl.video.replay import run_terrain
 
     env, buffer = rollout("stairs", seed=7)
     got = buffer.all()
-    config = {"seed": 7, "env": rd.env_config_to_dict(env.cfg)}
-    terrain = run_terrain(config)
+    terrain = run_terrain(RunConfig("expert", 7, "cpu", "cpu", env.cfg, {}))
     ground = got.qpos[:, :, 2] - got.steps["base_height"][:, REPLAY_STRIDE - 1 :: REPLAY_STRIDE]
     np.testing.assert_allclose(terrain.height_at(got.qpos[:, :, :2]), ground, atol=1e-5)
     assert np.abs(ground).max() > 0.2  # the robots stood on steps, not only on flat ground
-    obstacles = {"seed": 7, "env": rd.env_config_to_dict(make_env_config("obstacles", 4))}
-    same, other = run_terrain(obstacles).heights, run_terrain({**obstacles, "seed": 8}).heights
+    obstacles = RunConfig("expert", 7, "cpu", "cpu", make_env_config("obstacles", 4), {})
+    same, other = run_terrain(obstacles).heights, run_terrain(dataclasses.replace(obstacles, seed=8)).heights
     assert np.array_equal(same, run_terrain(obstacles).heights) and not np.array_equal(same, other)  # seeded
     env.close()
 

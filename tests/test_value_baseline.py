@@ -4,13 +4,14 @@ from __future__ import annotations
 
 import pytest
 import torch
+import yaml
 from tensordict import TensorDict
 
+from mapl.config.methods import mapl_config_from_dict
+from mapl.config.ppo import check_class_names, make_train_config
 from mapl.errors import ConfigError
-from mapl.methods.mapl import mapl_config_from_dict
 from mapl.rewards.learned import CRITIC_SIGMA_COLUMN
 from mapl.rewards.value_baseline import CLASS_NAME, PotentialBaselineCritic
-from mapl.training.ppo_config import check_class_names, make_train_config
 
 
 def test_the_critic_is_its_network_minus_the_scaled_potential_column():
@@ -59,7 +60,7 @@ def test_a_run_folder_whose_config_names_a_foreign_class_is_refused_on_resume(tm
     run.mkdir()
     config = {"method": "expert", "seed": 0, "env": {"terrain": "plane"}, "train": make_train_config("cpu")}
     config["train"]["actor"]["class_name"] = "os:system"
-    rd.save_config(run, config)
+    (run / rd.CONFIG_FILE).write_text(yaml.safe_dump(config))
     assert main(["train", "--resume", "--out", str(run)]) != 0
     err = capsys.readouterr().err
     assert "class_name" in err and "Traceback" not in err

@@ -13,7 +13,10 @@ from mapl.errors import MaplError
 SUBCOMMAND_MODULES = (
     "mapl.training.cli",
     "mapl.eval.cli",
-    "mapl.prefs.cli",
+    "mapl.trajectories.cli",
+    "mapl.teachers.cli",
+    "mapl.store.cli",
+    "mapl.dev.cli",
     "mapl.eval.accuracy",
     "mapl.sweep.cli",
     "mapl.report.cli",

@@ -23,12 +23,12 @@ from mapl.errors import ConfigError, MaplError
 from mapl.eval import ranking
 from mapl.files import check_output_folder
 from mapl.help_format import DefaultsHelpFormatter
-from mapl.prefs.cli import add_teacher_arguments, teacher_settings
-from mapl.prefs.factory import make_teacher
-from mapl.prefs.labeler import LabelSettings
-from mapl.prefs.store import LabelStore
-from mapl.prefs.trajectory import DEFAULT_HORIZON, DEFAULT_STATES
 from mapl.run_folder import RunFolder
+from mapl.store.label_store import LabelStore
+from mapl.teachers.cli import add_teacher_arguments, teacher_settings
+from mapl.teachers.factory import make_teacher
+from mapl.teachers.labeler import LabelSettings
+from mapl.trajectories.recorder import DEFAULT_HORIZON, DEFAULT_STATES
 
 STORE_FILE = RunFolder.STORE
 ROLLOUT_FILE = RunFolder.ROLLOUT
@@ -138,8 +138,8 @@ def _make_env(args: argparse.Namespace) -> tuple[Any, dict | None, str]:
         source = f"the policy of {ckpt}"
         if run is not None:
             config = rd.load_config(run)
-            train_cfg = config.get("train")
-            env_dict = dict(config["env"], num_envs=num_envs)
+            train_cfg = config.train
+            env_dict = dict(rd.env_config_to_dict(config.env), num_envs=num_envs)
             env_dict.pop("rewards", None)  # the reference is the paper's expert reward, whatever the run trained on
             env_dict["physics"] = dict(env_dict.get("physics", {}), num_threads=1)
             return LocomotionEnv(rd.env_config_from_dict(env_dict), seed=args.seed), train_cfg, source

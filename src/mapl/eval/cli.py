@@ -98,11 +98,11 @@ def run_eval(args: argparse.Namespace) -> int:
     out = check_output_file(args.out or run / "eval.json", "--out")
     config = rd.load_config(run)
     read_checkpoint(ckpt)
-    env_dict = dict(config["env"], num_envs=args.num_envs)
+    env_dict = dict(rd.env_config_to_dict(config.env), num_envs=args.num_envs)
     env_dict["domain_rand"] = dict(env_dict.get("domain_rand", {}), push_robots=False)
     if args.backend:
         env_dict["physics"] = dict(env_dict.get("physics", {}), backend=args.backend)
-    device = config.get("device", "cpu")
+    device = config.device
     env = LocomotionEnv(rd.env_config_from_dict(env_dict), seed=args.seed, device=device)
     torch.manual_seed(args.seed)
     policy = load_inference_policy(ckpt, env)

@@ -47,12 +47,12 @@ from typing import Any
 import numpy as np
 import torch
 
-from mapl.prefs.buffer import TrajectoryBuffer
-from mapl.prefs.labeler import Labeler, LabelSettings, LabelSummary
-from mapl.prefs.objectives import load_objectives
-from mapl.prefs.prompts import OVERALL, build_queries
-from mapl.prefs.store import LabelStore
-from mapl.prefs.trajectory import DEFAULT_HORIZON, DEFAULT_STATES, TrajectoryBatch, TrajectoryRecorder
+from mapl.objectives.prompts import OVERALL, build_queries
+from mapl.objectives.spec import load_objectives
+from mapl.store.label_store import LabelStore
+from mapl.teachers.labeler import Labeler, LabelSettings, LabelSummary
+from mapl.trajectories.buffer import TrajectoryBuffer
+from mapl.trajectories.recorder import DEFAULT_HORIZON, DEFAULT_STATES, TrajectoryBatch, TrajectoryRecorder
 
 #: objective -> the expert terms (Table I) whose sum is that objective's ground truth.
 EXPERT_SPLIT: dict[str, tuple[str, ...]] = {
@@ -231,7 +231,7 @@ def initial_policy(env: Any, seed: int, train_cfg: dict | None = None) -> Callab
     """The deterministic output of a freshly initialised RSL-RL actor (the MAPL loop's initial policy)."""
     from rsl_rl.runners import OnPolicyRunner
 
-    from mapl.training.ppo_config import make_train_config
+    from mapl.config.ppo import make_train_config
 
     torch.manual_seed(seed)
     cfg = copy.deepcopy(train_cfg) if train_cfg else make_train_config("cpu")

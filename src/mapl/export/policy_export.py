@@ -27,6 +27,7 @@ import torch
 from tensordict import TensorDict
 
 import mapl
+from mapl.config.run import RunConfig
 from mapl.errors import ConfigError, MaplError
 from mapl.files import check_output_folder
 from mapl.sim.config import JOINT_NAMES
@@ -111,20 +112,20 @@ def _save_number(path: Path) -> int:
     return int(digits) if digits.isdigit() else -1
 
 
-def make_spec_env(config: dict[str, Any]) -> LocomotionEnv:
+def make_spec_env(config: RunConfig) -> LocomotionEnv:
     """A one-robot env of the run's config: it fixes the observation layout and holds the simulated robot."""
-    env_dict = dict(config["env"], num_envs=1)
+    env_dict = dict(rd.env_config_to_dict(config.env), num_envs=1)
     env_dict["physics"] = dict(env_dict.get("physics") or {}, num_threads=1)
     return LocomotionEnv(rd.env_config_from_dict(env_dict), seed=0, device="cpu")
 
 
-def load_actor(config: dict[str, Any], checkpoint: Path, env: LocomotionEnv) -> tuple[torch.nn.Module, int]:
+def load_actor(config: RunConfig, checkpoint: Path, env: LocomotionEnv) -> tuple[torch.nn.Module, int]:
     """The run's actor in eval mode with the checkpoint's weights, built as ``load_inference_policy`` builds it."""
     from rsl_rl.models import MLPModel
     from rsl_rl.runners import OnPolicyRunner
 
     with open(os.devnull, "w") as sink, contextlib.redirect_stdout(sink):  # RSL-RL prints the networks
-        runner = OnPolicyRunner(env, copy.deepcopy(config["train"]), log_dir=None, device="cpu")
+        runner = OnPolicyRunner(env, copy.deepcopy(config.train), log_dir=None, device="cpu")
     iteration = load_into_runner(runner, checkpoint, actor_only=True)
     actor = runner.get_inference_policy(device="cpu")
     # Recurrent and CNN actors take hidden states or images: their exports have other inputs than one obs row.
@@ -424,9 +425,9 @@ def export_policy(
                 "checkpoint_sha256": _sha256(ckpt),
                 "iteration": iteration,
                 "env_steps": (data.get("infos") or {}).get("env_steps"),
-                "method": config.get("method"),
+                "method": config.method,
                 "terrain": env.cfg.terrain,
-                "seed": config.get("seed"),
+                "seed": config.seed,
             },
             "model": {
                 "files": {"onnx": ONNX_FILE, "torchscript": TORCHSCRIPT_FILE},
@@ -435,8 +436,8 @@ def export_policy(
                 "onnx_opset": opset,
                 "contents": "observation normaliser (if any), MLP, distribution mean: deterministic actions",
                 "obs_normalization": bool(actor.obs_normalization),
-                "hidden_dims": list(config["train"].get("actor", {}).get("hidden_dims", [])),
-                "activation": config["train"].get("actor", {}).get("activation"),
+                "hidden_dims": list(config.train.get("actor", {}).get("hidden_dims", [])),
+                "activation": config.train.get("actor", {}).get("activation"),
                 "torch_version": torch.__version__,
             },
             "observation": obs,

@@ -15,58 +15,29 @@ function is saved as ``reward_code.py``, which ``--resume`` reuses without askin
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from mapl.errors import ConfigError, MaplError, config_from_dict
+from mapl.config.methods import LLMRewardConfig
+from mapl.errors import ConfigError, MaplError
 from mapl.files import read_text
 from mapl.methods.registry import initial_policy_steps
 from mapl.methods.reward_code import ENTRY_POINT, NUMPY_FUNCTIONS, RewardCodeError, extract_code
 from mapl.methods.sandbox import RewardSandbox
-from mapl.prefs.objectives import load_objectives
-from mapl.prefs.prompts import layout, prompt_hash, rule_lines
-from mapl.prefs.store import LabelStore
-from mapl.prefs.trajectory import DEFAULT_HORIZON
+from mapl.objectives.prompts import layout, prompt_hash, rule_lines
+from mapl.objectives.spec import load_objectives
 from mapl.rewards.potential import PotentialDifference
 from mapl.run_folder import RunFolder, write_atomic
 from mapl.sim.config import CONTROL_RATE_HZ
 from mapl.sim.state_record import FIELDS
+from mapl.store.label_store import LabelStore
+from mapl.trajectories.recorder import DEFAULT_HORIZON
 
 CODE_FILE = RunFolder.REWARD_CODE
 ATTEMPTS_DIR = RunFolder.REWARD_CODE_ATTEMPTS
 STORE_FILE = RunFolder.STORE
-
-
-@dataclass
-class LLMRewardConfig:
-    """Settings of the LLM Reward method (``--set llm_reward.KEY=VALUE``)."""
-
-    objectives: list[str] = field(default_factory=lambda: ["velocity", "stability", "smoothness"])
-    objective_files: list[str] = field(default_factory=list)
-    objective_params: dict[str, float] = field(default_factory=dict)
-    teacher: dict[str, Any] = field(default_factory=lambda: {"kind": "rule"})
-    code_file: str | None = None  # a hand-written reward function instead of the LLM's
-    max_attempts: int = 4  # the first answer plus up to 3 corrections after error feedback
-    reward_mode: str = "score"  # "score": r_t = f(s_t); "potential": r_t = f(s_t) - f(s_{t-1})
-    reward_scale: float = 1.0
-    call_timeout_s: float = 2.0  # wall-clock limit of one batched call
-    memory_mb: int = 1024  # address space the code may add to the sandbox process
-    trial_steps: int = 40  # env steps of the initial policy whose state batches test a candidate
-
-    def __post_init__(self) -> None:
-        if self.reward_mode not in ("score", "potential"):
-            raise ConfigError(f"llm_reward.reward_mode must be 'score' or 'potential', got {self.reward_mode!r}")
-        if int(self.max_attempts) < 1 or int(self.trial_steps) < 1:
-            raise ConfigError("llm_reward.max_attempts and llm_reward.trial_steps must be >= 1")
-        if float(self.call_timeout_s) <= 0 or int(self.memory_mb) < 64:
-            raise ConfigError("llm_reward.call_timeout_s must be > 0 and llm_reward.memory_mb >= 64")
-
-
-def llm_reward_config_from_dict(data: dict[str, Any] | None) -> LLMRewardConfig:
-    return config_from_dict(LLMRewardConfig, data, "llm_reward")
 
 
 FIELD_SHAPES: dict[str, tuple[int, ...]] = {name: shape for name, (shape, _, _) in FIELDS.items()}
@@ -216,8 +187,8 @@ class LLMRewardMethod:
         return self._trial
 
     def _ask_llm(self, trial) -> RewardSandbox:
-        from mapl.prefs.factory import make_teacher
-        from mapl.prefs.teacher import TeacherError
+        from mapl.teachers.factory import make_teacher
+        from mapl.teachers.teacher import TeacherError
 
         if self.cfg.teacher.get("kind") != "llm":
             raise ConfigError(

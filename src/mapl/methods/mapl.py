@@ -19,102 +19,33 @@ from __future__ import annotations
 
 import copy
 import json
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
-from mapl.errors import ConfigError, MaplError, config_from_dict
+from mapl.config.methods import MaplConfig
+from mapl.config.run import RunConfig
+from mapl.errors import ConfigError, MaplError
 from mapl.methods.registry import initial_policy_steps
-from mapl.prefs.buffer import TrajectoryBuffer
-from mapl.prefs.labeler import Labeler, LabelSettings
-from mapl.prefs.objectives import load_objectives
-from mapl.prefs.prompts import build_queries
-from mapl.prefs.store import LabelStore
-from mapl.prefs.trajectory import DEFAULT_HORIZON, DEFAULT_STATES, TrajectoryRecorder
+from mapl.objectives.prompts import build_queries
+from mapl.objectives.spec import load_objectives
 from mapl.rewards.learned import LAMBDA_PRESETS, LearnedReward, critic_width, resolve_lambdas
 from mapl.run_folder import RunFolder, write_atomic
 from mapl.scoring.model import PreferenceScorer, ScorerConfig
 from mapl.scoring.train import PairData, ScorerTrainConfig, train_scorer
 from mapl.sim.features import STATE_DIM, stack_features
+from mapl.store.label_store import LabelStore
+from mapl.teachers.labeler import Labeler, LabelSettings
+from mapl.trajectories.buffer import TrajectoryBuffer
+from mapl.trajectories.recorder import TrajectoryRecorder
 
 BUFFER_FILE = RunFolder.TRAJECTORIES
 STORE_FILE = RunFolder.STORE
 SCORER_FILE = f"{RunFolder.CHECKPOINTS}/{RunFolder.SCORER}"
 STATE_FILE = RunFolder.MAPL_STATE
-
-
-@dataclass
-class MaplConfig:
-    """Settings of the MAPL loop; defaults documented against the paper in docs/mapl.md."""
-
-    objectives: list[str] = field(default_factory=lambda: ["velocity", "stability", "smoothness"])
-    objective_files: list[str] = field(default_factory=list)
-    objective_params: dict[str, float] = field(default_factory=dict)
-    query: str = "momq"  # one prompt per objective (MAPL); mosq / sosq for the paper's comparisons
-    lambdas: dict[str, float] | None = None  # None: the paper's preset for the terrain
-    teacher: dict[str, Any] = field(default_factory=lambda: {"kind": "rule"})
-    votes: int = 3  # K
-    horizon: int = DEFAULT_HORIZON  # H steps per trajectory
-    states: int = DEFAULT_STATES  # M downsampled states
-    buffer_size: int = 1000  # B
-    initial_trajectories: int = 1000  # L
-    initial_pairs: int = 500
-    initial_labels: str | None = None  # a label store whose labelled pairs are the initial round (docs/ui.md)
-    update_every: int = 50  # T_P, in PPO iterations (the paper: 100; docs/mapl.md measures both)
-    pairs_per_update: int = 500
-    max_training_pairs: int = 1000  # the scorer trains on the newest labelled pairs
-    label_falls: bool = False  # falls in an episode's first H steps become padded trajectories too
-    pair_sampling: str = "matched"  # "matched": partners with similar commands; "random": any two trajectories
-    match_neighbours: int = 10
-    scorer_update: str = "retrain"  # or "finetune"
-    reward_mode: str = "score"  # "potential" is the paper's r_t = sigma(s_t) - sigma(s_{t-1}) (docs/mapl.md)
-    reward_scale: float = 1.0
-    privileged_critic: bool = False  # the critic also sees the scorer's inputs, head scores and sigma
-    # "potential": V(s) = W(s) - sigma(s) (rewards/value_baseline.py); "auto": that with the potential reward and
-    # the privileged critic, "none" otherwise
-    value_baseline: str = "auto"
-    terminal_potential: str = "state"  # "zero": a fall ends in potential 0 (rewards/potential.py); "state": sigma(s_T)
-    scorer: dict[str, Any] = field(default_factory=dict)  # ScorerConfig overrides
-    scorer_train: dict[str, Any] = field(default_factory=dict)  # ScorerTrainConfig overrides
-
-    def __post_init__(self) -> None:
-        if self.pair_sampling not in ("matched", "random"):
-            raise ConfigError(f"pair_sampling must be 'matched' or 'random', got {self.pair_sampling!r}")
-        if self.value_baseline not in ("auto", "none", "potential"):
-            raise ConfigError(f"value_baseline must be 'auto', 'none' or 'potential', got {self.value_baseline!r}")
-        if self.value_baseline == "auto":
-            usable = self.privileged_critic and self.reward_mode == "potential"
-            self.value_baseline = "potential" if usable else "none"
-        if self.value_baseline == "potential" and not (self.privileged_critic and self.reward_mode == "potential"):
-            raise ConfigError("mapl.value_baseline=potential needs mapl.privileged_critic=true, reward_mode potential")
-        if self.terminal_potential not in ("state", "zero"):
-            raise ConfigError(f"terminal_potential must be 'state' or 'zero', got {self.terminal_potential!r}")
-        if self.scorer_update not in ("retrain", "finetune"):
-            raise ConfigError(f"scorer_update must be 'retrain' or 'finetune', got {self.scorer_update!r}")
-        for name in ("votes", "horizon", "states", "buffer_size", "initial_trajectories", "initial_pairs",
-                     "update_every", "pairs_per_update", "max_training_pairs"):  # fmt: skip
-            if int(getattr(self, name)) < 1:
-                raise ConfigError(f"mapl.{name} must be >= 1")
-        if self.horizon % self.states:
-            raise ConfigError(f"mapl.horizon ({self.horizon}) must be a multiple of mapl.states ({self.states})")
-
-
-def run_size_defaults(num_envs: int) -> dict[str, int]:
-    """The initial round's size for a run of ``num_envs`` robots: the paper's L = 1000 trajectories and 500
-    pairs from 250 envs up (so both presets keep them), fewer below, so that a small run collects its first
-    trajectories in at most four 60-step windows instead of 1000 / num_envs of them."""
-    trajectories = max(2, min(1000, 4 * int(num_envs)))
-    return {"initial_trajectories": trajectories, "initial_pairs": max(1, min(500, trajectories // 2))}
-
-
-#: CPU-sized scorer for ``--preset cpu``: the paper's depth and heads at half the width (docs/benchmarks.md).
-CPU_SCORER = {"embed_dim": 128, "ff_dim": 256}
-
-#: What a run folder written before these settings existed ran with (its config.yaml lacks them).
-LEGACY_SETTINGS: dict[str, Any] = {"privileged_critic": False, "value_baseline": "none", "terminal_potential": "state"}
 
 
 class MaplLoop:
@@ -126,7 +57,7 @@ class MaplLoop:
         self.cfg = cfg
         self.run_dir = Path(trainer.run_dir)
         self.progress = progress
-        self.rng = np.random.default_rng([int(trainer.config.get("seed", 0)), 7])
+        self.rng = np.random.default_rng([trainer.config.seed, 7])
         self.objectives = load_objectives(cfg.objectives, cfg.objective_files, cfg.objective_params)
         self.queries = build_queries(cfg.query, self.objectives)
         self.label_names = [name for q in self.queries for name in q.outputs]  # one scorer head each
@@ -134,7 +65,7 @@ class MaplLoop:
         if len(self.label_names) == 1 and not cfg.lambdas:
             weights = {self.label_names[0]: 1.0}  # a single overall preference (SOSQ / LAPP-style)
         self.lambdas = resolve_lambdas(self.label_names, weights)
-        from mapl.prefs.factory import make_teacher
+        from mapl.teachers.factory import make_teacher
 
         self.teacher = make_teacher(cfg.teacher)
         self.settings = LabelSettings(votes=cfg.votes, progress=progress)
@@ -333,7 +264,7 @@ class MaplLoop:
             interval = self.cfg.horizon // self.cfg.states
             # with the potential as the critic's baseline, the rewards telescope with the potentials it sees
             boundary = "critic" if self.cfg.value_baseline == "potential" else "paper"
-            gamma = float(self.trainer.config["train"]["algorithm"]["gamma"])
+            gamma = float(self.trainer.config.train["algorithm"]["gamma"])
             cfg = self.cfg
             self.reward = LearnedReward(self.scorer, self.lambdas, self.env.num_envs, interval, cfg.reward_mode,
                                         cfg.reward_scale, cfg.terminal_potential, boundary, gamma)  # fmt: skip
@@ -342,6 +273,9 @@ class MaplLoop:
                 self.env.critic_inputs = self.reward.critic_inputs
         else:
             self.reward.swap_scorer(self.scorer)
+        if self.cfg.reward_floor is not None and len(self.buffer):  # the buffer the scorer was normalised on
+            states = stack_features(self.buffer.all().features).reshape(-1, STATE_DIM)
+            self.reward.set_floor(states, self.cfg.reward_floor)
 
     # ------------------------------------------------------------------------------------- persistence
     def _save_state(self) -> None:
@@ -411,12 +345,11 @@ class MaplLoop:
         self.store.close()
 
 
-def privileged_critic_width(config: dict[str, Any]) -> int:
+def privileged_critic_width(config: RunConfig) -> int:
     """Columns a run's critic sees beyond the env's own (0 without ``mapl.privileged_critic``)."""
-    data = config.get("mapl") or {}
-    if not data.get("privileged_critic"):
+    cfg = config.mapl
+    if cfg is None or not cfg.privileged_critic:
         return 0
-    cfg = stored_mapl_config(data)
     objectives = load_objectives(cfg.objectives, cfg.objective_files, cfg.objective_params)
     return critic_width(sum(len(q.outputs) for q in build_queries(cfg.query, objectives)))
 
@@ -430,12 +363,3 @@ def load_scorer(path: Path) -> PreferenceScorer:
     except (RuntimeError, KeyError, TypeError, ValueError) as exc:
         raise MaplError(f"{path} is not a loadable mapl scorer: {exc}") from None
     return scorer.eval()
-
-
-def mapl_config_from_dict(data: dict[str, Any] | None) -> MaplConfig:
-    return config_from_dict(MaplConfig, data, "mapl")
-
-
-def stored_mapl_config(data: dict[str, Any] | None) -> MaplConfig:
-    """The settings of a run's config.yaml: a key it lacks is what that run was started with, not today's default."""
-    return mapl_config_from_dict({**LEGACY_SETTINGS, **(data or {})})

@@ -9,7 +9,10 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
+
+if TYPE_CHECKING:
+    from mapl.config.run import RunConfig
 
 
 class Method(Protocol):
@@ -25,7 +28,7 @@ class MethodSpec:
     """How to build one method: whether PPO's reward is replaced, and the constructor."""
 
     learned_reward: bool
-    build: Callable[[Any, dict[str, Any], bool, bool], Method]  # (trainer, run config, resume, progress)
+    build: Callable[[Any, RunConfig, bool, bool], Method]  # (trainer, run config, resume, progress)
 
 
 class ExpertMethod:
@@ -44,20 +47,19 @@ class ExpertMethod:
         pass
 
 
-def _mapl(trainer, config: dict[str, Any], resume: bool, progress: bool) -> Method:
-    from mapl.methods.mapl import MaplLoop, stored_mapl_config
+def _mapl(trainer, config: RunConfig, resume: bool, progress: bool) -> Method:
+    from mapl.methods.mapl import MaplLoop
 
-    return MaplLoop(trainer, stored_mapl_config(config.get("mapl")), resume=resume, progress=progress)
-
-
-def _llm_reward(trainer, config: dict[str, Any], resume: bool, progress: bool) -> Method:
-    from mapl.methods.llm_reward import LLMRewardMethod, llm_reward_config_from_dict
-
-    cfg = llm_reward_config_from_dict(config.get("llm_reward"))
-    return LLMRewardMethod(trainer, cfg, resume=resume, progress=progress)
+    return MaplLoop(trainer, config.mapl, resume=resume, progress=progress)
 
 
-#: name -> spec; LAPP is the MAPL loop under LAPP_DEFAULTS (methods/lapp.py), merged into its config.
+def _llm_reward(trainer, config: RunConfig, resume: bool, progress: bool) -> Method:
+    from mapl.methods.llm_reward import LLMRewardMethod
+
+    return LLMRewardMethod(trainer, config.llm_reward, resume=resume, progress=progress)
+
+
+#: name -> spec; LAPP is the MAPL loop with ``config/methods.py``'s LAPP_DEFAULTS in its config section.
 METHODS: dict[str, MethodSpec] = {
     "expert": MethodSpec(False, lambda trainer, config, resume, progress: ExpertMethod(trainer)),
     "mapl": MethodSpec(True, _mapl),

@@ -1,4 +1,6 @@
-"""Preference elicitation: trajectories, objectives, teachers (LLM or offline rules), votes and the label store.
+"""The preference pipeline in one import. Each concept has its own package: ``mapl.trajectories`` (windows and
+the buffer B), ``mapl.objectives`` (YAML objectives and prompts), ``mapl.teachers`` (LLM, rule teacher, parsing,
+votes, labeler) and ``mapl.store`` (the SQLite label store).
 
 Typical use inside a training loop (see docs/preferences.md)::
 
@@ -15,18 +17,18 @@ Typical use inside a training loop (see docs/preferences.md)::
     data = store.preference_data([o.name for o in objectives])  # features + y per objective
 """
 
-from mapl.prefs.buffer import TrajectoryBuffer, sample_pairs
-from mapl.prefs.labeler import Labeler, LabelSettings, LabelSummary
-from mapl.prefs.llm import LLMConfig, LLMTeacher
-from mapl.prefs.objectives import Objective, load_objective_file, load_objectives
-from mapl.prefs.parsing import parse_reply
-from mapl.prefs.prompts import PairBatch, Query, build_queries, render
-from mapl.prefs.rule_teacher import RuleTeacher
-from mapl.prefs.store import LabelStore, PreferenceData
-from mapl.prefs.teacher import Reply, Request, Teacher, TeacherError
-from mapl.prefs.trajectory import TrajectoryBatch, TrajectoryRecorder
-from mapl.prefs.votes import vote
+from mapl.objectives.prompts import PairBatch, Query, build_queries, render
+from mapl.objectives.spec import Objective, load_objective_file, load_objectives
 from mapl.sim.features import FEATURES, downsample
+from mapl.store.label_store import LabelStore, PreferenceData
+from mapl.teachers.labeler import Labeler, LabelSettings, LabelSummary
+from mapl.teachers.llm import LLMConfig, LLMTeacher
+from mapl.teachers.parsing import parse_reply
+from mapl.teachers.rule_teacher import RuleTeacher
+from mapl.teachers.teacher import Reply, Request, Teacher, TeacherError
+from mapl.teachers.votes import vote
+from mapl.trajectories.buffer import TrajectoryBuffer, sample_pairs
+from mapl.trajectories.recorder import TrajectoryBatch, TrajectoryRecorder
 
 __all__ = [
     "FEATURES",

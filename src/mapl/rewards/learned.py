@@ -69,19 +69,34 @@ class LearnedReward:
         self.last_heads = np.zeros((num_envs, len(lambdas)), dtype=np.float32)
         self.last_sigma = np.zeros(num_envs, dtype=np.float64)
         self.last_states = np.zeros((num_envs, self.features.out.shape[1]), dtype=np.float32)
+        #: None, or a level subtracted from sigma, which is then at least 0 (``set_floor``)
+        self.floor: float | None = None
 
     def swap_scorer(self, scorer: PreferenceScorer) -> None:
         """Use a retrained scorer from the next step on (the potential restarts: no cross-model differences)."""
         self.scorer = scorer.eval()
         self.difference.restart()
 
+    def set_floor(self, states: np.ndarray, quantile: float | None) -> None:
+        """Measure sigma from its ``quantile`` over reference states (N, D), e.g. the buffer's, clipped at 0.
+
+        Heads are z-scored over the buffer, so about half of the states the policy visits score below 0; a fall,
+        after which nothing more is earned, then beats staying up in any of them. With the floor every state but
+        the lowest ``quantile`` of them earns more than a fall. None: sigma as it is."""
+        if quantile is None:
+            self.floor = None
+            return
+        with torch.inference_mode():
+            heads = self.scorer.normalised(self.scorer.score_states(torch.from_numpy(states)))
+            self.floor = float(torch.quantile((heads @ self.lambdas).double(), quantile))
+
     def potential(self, states: np.ndarray) -> np.ndarray:
         """sigma(s) (N,) and the normalised per-head scores (N, K) for state vectors (N, D)."""
         with torch.inference_mode():
             heads = self.scorer.normalised(self.scorer.score_states(torch.from_numpy(states)))
-            sigma = heads @ self.lambdas
+            sigma = (heads @ self.lambdas).numpy().astype(np.float64)
         self.last_heads = heads.numpy()
-        return sigma.numpy().astype(np.float64)
+        return sigma if self.floor is None else np.maximum(sigma - self.floor, 0.0)
 
     def __call__(self, env) -> np.ndarray:
         record = env.state_record

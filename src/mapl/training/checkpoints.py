@@ -98,9 +98,9 @@ def load_inference_policy(path: str | Path, env: Any) -> Callable[[TensorDict], 
     from rsl_rl.runners import OnPolicyRunner
 
     ckpt, run = resolve_checkpoint(path)
-    train_cfg = rd.load_config(run)["train"] if run is not None else None
+    train_cfg = rd.load_config(run).train if run is not None else None
     if train_cfg is None:
-        from mapl.training.ppo_config import make_train_config
+        from mapl.config.ppo import make_train_config
 
         train_cfg = make_train_config("cpu")
     with open(os.devnull, "w") as sink, contextlib.redirect_stdout(sink):  # RSL-RL prints the networks

@@ -8,18 +8,17 @@ import time
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from mapl.arg_types import non_negative_int, positive_int
-from mapl.errors import ConfigError, MaplError, typed_value
-from mapl.files import check_output_folder, read_text, read_yaml
+from mapl.config.loader import SECTIONS
+from mapl.config.methods import METHOD_DEFAULTS
+from mapl.config.presets import PRESETS
+from mapl.config.run import RunConfig
+from mapl.errors import ConfigError, MaplError
+from mapl.files import check_output_folder, read_text
 from mapl.help_format import DefaultsHelpFormatter
 from mapl.methods.registry import METHODS
 from mapl.run_folder import RunFolder
 from mapl.sim.config import BACKENDS, TERRAINS
-from mapl.training.ppo_config import deep_merge
-
-SECTIONS = ("env", "train", "mapl", "llm_reward")
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -49,7 +48,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its latest checkpoint")
     p.add_argument(
         "--preset",
-        choices=("cpu", "paper"),
+        choices=tuple(PRESETS),
         default="cpu",
         help="PPO preset (docs/training.md); 'cpu' also trains blind (no height scan) on uneven terrain",
     )
@@ -57,8 +56,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--backend",
         choices=BACKENDS,
-        default="mujoco",
-        help="physics: C MuJoCo on CPU threads, or MuJoCo Warp (the warp extra; on --device cuda, the GPU)",
+        default=None,
+        help="physics: C MuJoCo on CPU threads (the default), or MuJoCo Warp (the warp extra; on --device cuda, "
+        "the GPU); overrides env.physics.backend of --config or --set",
     )
     p.add_argument(
         "--threads",
@@ -74,7 +74,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         action="append",
         default=[],
         metavar="KEY=VALUE",
-        help="override one setting (sections env, train, mapl, llm_reward), e.g. env.noise.enabled=false or "
+        help=f"override one setting (sections {', '.join(SECTIONS)}), e.g. env.noise.enabled=false or "
         "train.algorithm.learning_rate=5e-4",
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -117,106 +117,45 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default=None,
         help="a hand-written compute_reward(s) file instead of asking the LLM (same checks and sandbox)",
     )
-    from mapl.prefs.cli import add_teacher_arguments
+    from mapl.teachers.cli import add_teacher_arguments
 
     add_teacher_arguments(p)
     p.set_defaults(func=run_train)
 
 
-def parse_overrides(items: list[str]) -> dict[str, dict[str, Any]]:
-    """``section.key.sub=value`` strings into {'env': {...}, 'train': {...}} (values parsed as YAML)."""
-    out: dict[str, dict[str, Any]] = {name: {} for name in SECTIONS}
-    for item in items:
-        key, sep, raw = item.partition("=")
-        section, _, rest = key.partition(".")
-        if not sep or section not in out or not rest:
-            raise ConfigError(
-                f"bad --set {item!r}: expected SECTION.KEY=VALUE with SECTION one of {', '.join(SECTIONS)}"
-            )
-        try:
-            value = yaml.safe_load(raw)
-        except yaml.YAMLError:
-            value = raw
-        node = out[section]
-        parts = rest.split(".")
-        for part in parts[:-1]:
-            node = node.setdefault(part, {})
-        node[parts[-1]] = value
-    return out
-
-
-def load_config_file(path: Path | None) -> dict[str, dict[str, Any]]:
-    if path is None:
-        return {name: {} for name in SECTIONS}
-    data = read_yaml(path, "config file") or {}
-    if not isinstance(data, dict) or set(data) - set(SECTIONS):
-        raise ConfigError(f"{path}: expected only the top-level sections {', '.join(SECTIONS)}")
-    for name in SECTIONS:
-        if not isinstance(data.get(name) or {}, dict):
-            raise ConfigError(f"{path}: section {name!r} must be a mapping")
-    return {name: data.get(name) or {} for name in SECTIONS}
-
-
-def build_run_config(args: argparse.Namespace) -> dict[str, Any]:
-    """The resolved config of a new run from the command line (validated by building the env config)."""
-    from mapl.sim.config import make_env_config
+def build_run_config(args: argparse.Namespace) -> RunConfig:
+    """The resolved config of a new run from the command line, checked before anything is written."""
+    from mapl.config.loader import RunRequest, resolve_run_config
     from mapl.sim.physics import require_backend
-    from mapl.training import run_dir as rd
-    from mapl.training.ppo_config import make_train_config, preset_env_overrides, preset_num_envs
 
-    file_cfg = load_config_file(args.config)
-    cli_cfg = parse_overrides(args.overrides)
-    env_over = deep_merge(file_cfg["env"], cli_cfg["env"])
-    train_over = deep_merge(file_cfg["train"], cli_cfg["train"])
-    num_envs = env_over.pop("num_envs", None)  # a 0 from --config or --set is refused, not read as unset
-    if args.num_envs is not None:
-        num_envs = args.num_envs
-    if num_envs is None:
-        num_envs = preset_num_envs(args.preset)
-    env_over.pop("terrain", None)
-    env_over = deep_merge(preset_env_overrides(args.preset, args.terrain), env_over)  # --set/--config win
-    env_over["physics"] = {"backend": args.backend, **env_over.get("physics", {})}
-    env_cfg = make_env_config(args.terrain, typed_value("env.num_envs", 0, num_envs), **env_over)
-    require_backend(env_cfg.physics.backend)  # before anything is written
-    train_cfg = make_train_config(args.preset, **train_over)
-    config = {
-        "method": args.method,
-        "seed": args.seed,
-        "preset": args.preset,
-        "device": args.device,
-        "env": rd.env_config_to_dict(env_cfg),
-        "train": train_cfg,
-    }
-    if args.method in ("mapl", "lapp"):
-        config["mapl"] = build_mapl_config(args, deep_merge(file_cfg["mapl"], cli_cfg["mapl"]), env_cfg.num_envs)
-        if config["mapl"]["value_baseline"] == "potential":
-            from mapl.rewards.value_baseline import CLASS_NAME
-
-            critic = config["train"]["critic"]
-            residual = round(1.0 - float(config["train"]["algorithm"]["gamma"]), 12)  # W at the direct score's scale
-            critic.update(class_name=CLASS_NAME, potential_scale=float(config["mapl"]["reward_scale"]),
-                          residual_scale=residual)  # fmt: skip
-    if args.method == "llm-reward":
-        config["llm_reward"] = build_llm_reward_config(args, deep_merge(file_cfg["llm_reward"], cli_cfg["llm_reward"]))
+    request = RunRequest(
+        method=args.method,
+        terrain=args.terrain,
+        preset=args.preset,
+        seed=args.seed,
+        device=args.device,
+        config_file=args.config,
+        sets=args.overrides,
+        num_envs=args.num_envs,
+        backend=args.backend,
+        method_flags=method_flags(args) if METHOD_DEFAULTS[args.method].section else {},
+    )
+    config = resolve_run_config(request)
+    require_backend(config.env.physics.backend)
+    for section in (config.mapl, config.llm_reward):
+        if section is not None:
+            _check_objectives(section)
+    if config.llm_reward is not None and config.llm_reward.code_file:
+        _check_reward_code(config.llm_reward.code_file)
     return config
 
 
-def build_mapl_config(args: argparse.Namespace, overrides: dict[str, Any], num_envs: int) -> dict[str, Any]:
-    """MAPL settings: defaults (the initial round sized to the run), the preset's scorer size, the file/--set
-    overrides, then the named flags."""
-    from dataclasses import asdict
-
+def method_flags(args: argparse.Namespace) -> dict[str, Any]:
+    """The named flags of the preference and code methods, as fields of their config sections (None: not given)."""
     from mapl.arg_types import key_values
-    from mapl.methods.lapp import LAPP_DEFAULTS
-    from mapl.methods.mapl import CPU_SCORER, mapl_config_from_dict, run_size_defaults
+    from mapl.teachers.cli import teacher_settings
 
-    data: dict[str, Any] = run_size_defaults(num_envs)
-    if args.preset == "cpu":
-        data["scorer"] = dict(CPU_SCORER)
-    if args.method == "lapp":
-        data = deep_merge(data, LAPP_DEFAULTS)
-    data = deep_merge(data, overrides)
-    flags = {
+    flags: dict[str, Any] = {
         "query": args.query,
         "votes": args.votes,
         "update_every": args.update_every,
@@ -224,53 +163,26 @@ def build_mapl_config(args: argparse.Namespace, overrides: dict[str, Any], num_e
         "pairs_per_update": args.pairs_per_update,
         "buffer_size": args.buffer_size,
         "reward_mode": args.reward_mode,
+        "teacher": teacher_settings(args),
     }
-    data.update({k: v for k, v in flags.items() if v is not None})
     if args.initial_labels is not None:
         if not args.initial_labels.is_file():
             raise ConfigError(f"--initial-labels {args.initial_labels}: no label store there")
-        data["initial_labels"] = str(args.initial_labels.resolve())
-    _objective_and_teacher_flags(args, data)
-    if args.lambdas:
-        data["lambdas"] = key_values(args.lambdas.split(","), "--lambdas")
-    cfg = mapl_config_from_dict(data)
-    _check_objectives(cfg)
-    return asdict(cfg)
-
-
-def _objective_and_teacher_flags(args: argparse.Namespace, data: dict[str, Any]) -> None:
-    """--objectives, --objective-file and the teacher options, shared by the preference and code methods."""
-    from mapl.prefs.cli import teacher_settings
-
-    if args.objectives:
-        data["objectives"] = [n.strip() for n in args.objectives.split(",") if n.strip()]
-    if args.objective_file:
-        data["objective_files"] = [str(Path(f).resolve()) for f in args.objective_file]
-    data["teacher"] = teacher_settings(args)
-
-
-def build_llm_reward_config(args: argparse.Namespace, overrides: dict[str, Any]) -> dict[str, Any]:
-    """LLM Reward settings: defaults, file/--set overrides, then the named flags."""
-    from dataclasses import asdict
-
-    from mapl.methods.llm_reward import llm_reward_config_from_dict
-
-    data = dict(overrides)
-    if args.reward_mode:
-        data["reward_mode"] = args.reward_mode
+        flags["initial_labels"] = str(args.initial_labels.resolve())
     if args.reward_code:
-        data["code_file"] = str(args.reward_code.resolve())
-    _objective_and_teacher_flags(args, data)
-    cfg = llm_reward_config_from_dict(data)
-    _check_objectives(cfg)
-    if cfg.code_file:
-        _check_reward_code(cfg.code_file)
-    return asdict(cfg)
+        flags["code_file"] = str(args.reward_code.resolve())
+    if args.objectives:
+        flags["objectives"] = [n.strip() for n in args.objectives.split(",") if n.strip()]
+    if args.objective_file:
+        flags["objective_files"] = [str(Path(f).resolve()) for f in args.objective_file]
+    if args.lambdas:
+        flags["lambdas"] = key_values(args.lambdas.split(","), "--lambdas")
+    return flags
 
 
 def _check_objectives(cfg: Any) -> None:
     """Read the objectives now, so a bad objective file is refused before the run folder is written."""
-    from mapl.prefs.objectives import load_objectives
+    from mapl.objectives.spec import load_objectives
 
     load_objectives(cfg.objectives, cfg.objective_files, cfg.objective_params)
 
@@ -302,15 +214,15 @@ def run_train(args: argparse.Namespace) -> int:
         config = build_run_config(args)
         run_dir.mkdir(parents=True, exist_ok=True)
         rd.save_config(run_dir, config)
-    seed_everything(int(config["seed"]))
-    env_cfg = rd.env_config_from_dict(config["env"])
+    seed_everything(config.seed)
+    env_cfg = config.env_config()
     if args.threads:
         import torch
 
         torch.set_num_threads(args.threads)
         env_cfg.physics.num_threads = args.threads
-    env = LocomotionEnv(env_cfg, seed=int(config["seed"]), device=config.get("device", args.device))
-    spec = METHODS[config["method"]]
+    env = LocomotionEnv(env_cfg, seed=config.seed, device=config.device)
+    spec = METHODS[config.method]
     if spec.learned_reward:
         from mapl.methods.mapl import privileged_critic_width
         from mapl.rewards.wrapper import RewardWrapper

@@ -13,61 +13,42 @@ Layout::
 
 from __future__ import annotations
 
-import dataclasses
 import json
 from pathlib import Path
 from typing import Any
 
 import yaml
 
-from mapl.errors import ConfigError, MaplError
+from mapl.config.run import RunConfig, env_config_from_dict, env_config_to_dict
+from mapl.errors import MaplError
 from mapl.files import read_yaml
 from mapl.run_folder import RunFolder, write_atomic
-from mapl.sim.config import EnvConfig, make_env_config
-from mapl.training.ppo_config import check_class_names
 
 CONFIG_FILE = RunFolder.CONFIG
 CHECKPOINT_DIR = RunFolder.CHECKPOINTS
 LATEST = RunFolder.LATEST
-__all__ = ["CONFIG_FILE", "CHECKPOINT_DIR", "LATEST", "RunFolder", "write_atomic"]
+__all__ = [
+    "CONFIG_FILE",
+    "CHECKPOINT_DIR",
+    "LATEST",
+    "RunFolder",
+    "env_config_from_dict",
+    "env_config_to_dict",
+    "write_atomic",
+]
 
 
-def _plain(value: Any) -> Any:
-    if isinstance(value, tuple | list):
-        return [_plain(v) for v in value]
-    if isinstance(value, dict):
-        return {k: _plain(v) for k, v in value.items()}
-    return value
-
-
-def env_config_to_dict(cfg: EnvConfig) -> dict[str, Any]:
-    return _plain(dataclasses.asdict(cfg))
-
-
-def env_config_from_dict(data: dict[str, Any]) -> EnvConfig:
-    data = dict(data)
-    try:
-        terrain, num_envs = data.pop("terrain"), data.pop("num_envs")
-    except KeyError as exc:
-        raise ConfigError(f"env config lacks {exc.args[0]!r}") from None
-    return make_env_config(terrain, num_envs, **data)
-
-
-def save_config(run_dir: Path, config: dict[str, Any]) -> None:
+def save_config(run_dir: Path, config: RunConfig) -> None:
     """Write the resolved run config (atomically)."""
-    write_atomic(run_dir / CONFIG_FILE, yaml.safe_dump(_plain(config), sort_keys=False))
+    write_atomic(run_dir / CONFIG_FILE, yaml.safe_dump(config.to_dict(), sort_keys=False))
 
 
-def load_config(run_dir: Path) -> dict[str, Any]:
+def load_config(run_dir: Path) -> RunConfig:
     """Read a run's config.yaml with a clear error when it is missing or malformed."""
     path = Path(run_dir) / CONFIG_FILE
     if not path.exists():
         raise MaplError(f"{run_dir} is not a mapl run folder (no {CONFIG_FILE})")
-    data = read_yaml(path, "run config")
-    if not isinstance(data, dict) or "env" not in data or "train" not in data:
-        raise ConfigError(f"{path} lacks the 'env' and 'train' sections of a mapl run config")
-    check_class_names(data["train"], f"{path}: train")
-    return data
+    return RunConfig.from_dict(read_yaml(path, "run config"), str(path))
 
 
 def latest_checkpoint(run_dir: Path) -> Path | None:

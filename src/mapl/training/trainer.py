@@ -23,6 +23,7 @@ import torch
 from rsl_rl.runners import OnPolicyRunner
 from tqdm import tqdm
 
+from mapl.config.run import RunConfig
 from mapl.errors import MaplError
 from mapl.run_folder import RunFolder
 from mapl.scoring.train import torch_threads
@@ -105,7 +106,7 @@ class Trainer:
     def __init__(
         self,
         run_dir: Path,
-        config: dict[str, Any],
+        config: RunConfig,
         env: LocomotionEnv,
         resume: bool = False,
         update_threads: int | None = None,
@@ -115,7 +116,7 @@ class Trainer:
         self.update_threads = update_threads or torch.get_num_threads()  # PPO update; collection uses 1
         self.config = config
         self.env = env
-        self.train_cfg = config["train"]
+        self.train_cfg = config.train
         self.steps_per_iter = int(self.train_cfg["num_steps_per_env"])
         self.iteration_hooks: list[Callable[[int], None]] = []  # called with the finished iteration index
         self.metrics = IterationMetrics(env.cfg.terrain_grid.num_rows, weighted=env.terrain is not None)

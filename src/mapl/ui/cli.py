@@ -9,7 +9,7 @@ from pathlib import Path
 from mapl.arg_types import port_number
 from mapl.errors import ConfigError
 from mapl.help_format import DefaultsHelpFormatter
-from mapl.prefs.store import RUN_STORE_FILE
+from mapl.store.label_store import RUN_STORE_FILE
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:

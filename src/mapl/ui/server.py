@@ -20,7 +20,7 @@ from typing import Any
 from urllib.parse import parse_qs, urlsplit
 
 from mapl.errors import ConfigError
-from mapl.prefs.store import LabelStore
+from mapl.store.label_store import LabelStore
 from mapl.ui.clips import ClipThread, ClipUnavailable
 from mapl.ui.view import RunView
 

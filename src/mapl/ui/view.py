@@ -15,11 +15,11 @@ from typing import Any
 import numpy as np
 
 from mapl.errors import ConfigError
-from mapl.prefs.llm import DEFAULT_PRICE_INPUT, DEFAULT_PRICE_OUTPUT
-from mapl.prefs.objectives import load_objectives
-from mapl.prefs.parsing import parse_reply
-from mapl.prefs.prompts import Query, build_queries, render
-from mapl.prefs.store import HUMAN_TEACHER, LabelStore
+from mapl.objectives.prompts import Query, build_queries, render
+from mapl.objectives.spec import load_objectives
+from mapl.store.label_store import HUMAN_TEACHER, LabelStore
+from mapl.teachers.llm import DEFAULT_PRICE_INPUT, DEFAULT_PRICE_OUTPUT
+from mapl.teachers.parsing import parse_reply
 from mapl.ui.expert import expert_labels
 
 # Features drawn in the pair view's plots.

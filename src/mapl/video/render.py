@@ -26,6 +26,7 @@ import numpy as np
 import torch
 from tensordict import TensorDict
 
+from mapl.config.run import RunConfig
 from mapl.errors import ConfigError, MaplError
 from mapl.sim.locomotion import ST_QPOS, ST_QVEL, LocomotionEnv
 from mapl.sim.scene import robot_xml
@@ -289,7 +290,7 @@ def parse_command(text: str) -> tuple[float, float, float]:
 
 
 def make_render_env(
-    config: dict[str, Any],
+    config: RunConfig,
     seed: int = 0,
     command: tuple[float, float, float] | None = None,
     terrain_level: int | None = None,
@@ -298,7 +299,7 @@ def make_render_env(
     terrain level and with a fixed command."""
     from mapl.training import run_dir as rd
 
-    env_dict = dict(config["env"], num_envs=1, curriculum=False)
+    env_dict = dict(rd.env_config_to_dict(config.env), num_envs=1, curriculum=False)
     env_dict["domain_rand"] = dict(env_dict.get("domain_rand", {}), push_robots=False)
     env_dict["physics"] = dict(env_dict.get("physics", {}), num_threads=1)
     if command is not None:  # the yaw rate is commanded directly, not derived from a heading

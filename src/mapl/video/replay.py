@@ -1,6 +1,6 @@
 """Clips of recorded trajectories: their joint states set frame by frame (no physics) and drawn offscreen.
 
-A trajectory keeps its MuJoCo ``qpos`` every ``REPLAY_STRIDE`` control steps (``mapl.prefs.trajectory``), in world
+A trajectory keeps its MuJoCo ``qpos`` every ``REPLAY_STRIDE`` control steps (``mapl.trajectories.recorder``), in world
 coordinates, so replaying it needs only the scene it was recorded on: the plane, or the run's terrain rebuilt from
 its config and seed (the terrain is the first thing the env draws from its seeded generator). The camera is fixed
 for the whole clip, aimed at the middle of the base's path, so the ground shows how far and how straight it went.
@@ -11,11 +11,11 @@ from __future__ import annotations
 import os
 import tempfile
 from dataclasses import dataclass
-from typing import Any
 
 import mujoco
 import numpy as np
 
+from mapl.config.run import RunConfig
 from mapl.errors import ConfigError
 from mapl.sim.scene import build_model
 from mapl.sim.state_record import REPLAY_FIELDS
@@ -45,14 +45,13 @@ class ClipSettings:
     distance: float = 1.6
 
 
-def run_terrain(config: dict[str, Any]) -> Terrain | None:
+def run_terrain(config: RunConfig) -> Terrain | None:
     """The terrain a run's envs were built on (None for the plane), from its config.yaml contents."""
-    from mapl.training import run_dir as rd
 
-    env_cfg = rd.env_config_from_dict(dict(config["env"], num_envs=1))
+    env_cfg = config.env_config(num_envs=1)
     if env_cfg.terrain == "plane":
         return None
-    return Terrain(env_cfg.terrain_grid, seed=np.random.default_rng(int(config.get("seed", 0))))
+    return Terrain(env_cfg.terrain_grid, seed=np.random.default_rng(config.seed))
 
 
 class TrajectoryClips:

@@ -1,0 +1,1 @@
+"""Tools for tests, benchmarks and dry runs: the loopback LLM server."""

@@ -1,0 +1,1 @@
+"""Objectives as data (the YAML files beside this module) and the prompt text a teacher is asked with."""

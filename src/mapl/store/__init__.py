@@ -1,0 +1,1 @@
+"""The label store: one SQLite file per run with trajectories, pairs, labels and every reply."""

@@ -1,0 +1,1 @@
+"""Trajectories: the env's state records cut into fixed-length windows, and the replay buffer B that holds them."""
