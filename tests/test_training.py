@@ -165,3 +165,24 @@ class _nullcontext:
 
     def __exit__(self, *exc):
         return False
+
+
+def test_falls_per_minute_count_terminations_but_not_time_outs():
+    from types import SimpleNamespace
+
+    from mapl.training.trainer import IterationMetrics
+
+    n = 10
+    env = SimpleNamespace(
+        metrics={k: np.ones(n) for k in ("lin_vel_tracking", "ang_vel_tracking", "expert_reward")},
+        terrain_levels=np.zeros(n, int),
+        base_height=np.full(n, 0.3),
+        cfg=SimpleNamespace(policy_dt=0.02),
+        state_record={"done": np.zeros(n, bool), "time_out": np.zeros(n, bool)},
+    )
+    metrics = IterationMetrics(num_rows=10, weighted=False)
+    for step in range(50):  # one simulated second per robot
+        env.state_record["done"][:] = step == 10
+        env.state_record["time_out"][:] = (step == 10) & (np.arange(n) >= 5)  # half of them timed out
+        metrics.update(env)
+    assert metrics.means()["falls_per_min"] == pytest.approx(30.0)  # 5 falls in 10 robot-seconds

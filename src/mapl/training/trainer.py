@@ -46,6 +46,7 @@ METRIC_FIELDS = (
     "terrain_level",
     "base_height",
     "expert_reward",
+    "falls_per_min",  # terminations that are not time-outs, per robot-minute of simulated time
     "faults",
     "reward_mean",  # the reward PPO saw (per step, over the iteration's rollout)
     "reward_std",
@@ -81,6 +82,9 @@ class IterationMetrics:
         self.sums["terrain_level"] += float(env.terrain_levels.mean())
         self.sums["base_height"] += float(env.base_height.mean())
         self.sums["expert_reward"] += float(env.metrics["expert_reward"].mean())
+        record = env.state_record
+        falls = np.asarray(record["done"], bool) & ~np.asarray(record["time_out"], bool)
+        self.sums["falls_per_min"] += float(falls.mean()) * 60.0 / env.cfg.policy_dt
         self.steps += 1
 
     def means(self) -> dict[str, float]:
