@@ -67,7 +67,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="CPU threads for torch and for MuJoCo's rollout pool (default: torch's choice, 2 for MuJoCo); "
         "give each of several concurrent runs its share of the cores, or they slow each other down",
     )
-    p.add_argument("--config", type=Path, default=None, help="YAML file with 'env:' and 'train:' overrides")
+    p.add_argument(
+        "--config",
+        type=Path,
+        default=None,
+        help=f"YAML file of overrides in the sections {', '.join(SECTIONS)}; --set and the flags win",
+    )
     p.add_argument(
         "--set",
         dest="overrides",
