@@ -186,3 +186,25 @@ def test_falls_per_minute_count_terminations_but_not_time_outs():
         env.state_record["time_out"][:] = (step == 10) & (np.arange(n) >= 5)  # half of them timed out
         metrics.update(env)
     assert metrics.means()["falls_per_min"] == pytest.approx(30.0)  # 5 falls in 10 robot-seconds
+
+
+def test_a_run_resumes_across_versions_that_log_other_columns(tmp_path):
+    from mapl.eval.plots import read_metrics
+
+    run = tmp_path / "run"
+    assert main(["train", "--iterations", "2", "--out", str(run), *SMALL]) == 0
+    path = run / "metrics.csv"
+    with path.open() as fh:
+        rows = list(csv.DictReader(fh))
+    for r in rows:  # written by an older version (no falls column) and a newer one (a column we do not know)
+        del r["falls_per_min"]
+        r["newer_metric"] = "1.5"
+    with path.open("w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    assert main(["train", "--resume", "--iterations", "1", "--out", str(run), "--no-progress"]) == 0
+    got = read_metrics(run)
+    assert got["iteration"].tolist() == [0, 1, 2]
+    assert np.isnan(got["falls_per_min"][:2]).all() and np.isfinite(got["falls_per_min"][2])
+    assert got["newer_metric"][:2].tolist() == [1.5, 1.5] and np.isnan(got["newer_metric"][2])

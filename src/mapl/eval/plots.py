@@ -19,8 +19,8 @@ def read_metrics(run_dir: Path) -> dict[str, np.ndarray]:
     rows = list(csv.DictReader(read_text(path, "metrics file").splitlines()))
     if not rows:
         return {}
-    try:
-        return {key: np.array([float(r[key]) for r in rows]) for key in rows[0]}
+    try:  # an empty cell is a column the run's version did not write yet (NaN); text or a cut row is damage
+        return {key: np.array([np.nan if r[key] == "" else float(r[key]) for r in rows]) for key in rows[0]}
     except (TypeError, ValueError):  # a short row gives None, a damaged one text
         raise ConfigError(f"metrics file {path} is damaged: not a number in every column of every row") from None
 

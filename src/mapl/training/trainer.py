@@ -122,6 +122,7 @@ class Trainer:
         self.env = env
         self.train_cfg = config.train
         self.steps_per_iter = int(self.train_cfg["num_steps_per_env"])
+        self._metric_columns = list(METRIC_FIELDS)  # and a newer version's, kept on resume
         self.iteration_hooks: list[Callable[[int], None]] = []  # called with the finished iteration index
         self.metrics = IterationMetrics(env.cfg.terrain_grid.num_rows, weighted=env.terrain is not None)
         self.run_dir.mkdir(parents=True, exist_ok=True)
@@ -185,11 +186,15 @@ class Trainer:
         if not path.is_file():
             return
         with path.open() as fh:
-            rows = [r for r in csv.DictReader(fh) if int(r["iteration"]) <= last_iteration]
+            reader = csv.DictReader(fh)
+            rows = [r for r in reader if int(r["iteration"]) <= last_iteration]
+        # columns this version does not write (a newer mapl's) stay, after ours, empty in the rows appended next
+        extra = [c for c in reader.fieldnames or () if c not in METRIC_FIELDS]
         with path.open("w", newline="") as fh:
-            writer = csv.DictWriter(fh, fieldnames=METRIC_FIELDS)
+            writer = csv.DictWriter(fh, fieldnames=[*METRIC_FIELDS, *extra])
             writer.writeheader()
             writer.writerows(rows)
+        self._metric_columns = [*METRIC_FIELDS, *extra]
 
     # ---------------------------------------------------------------------------------------- loop
     @contextlib.contextmanager
@@ -264,7 +269,7 @@ class Trainer:
         path = self.folder.metrics
         new = not path.is_file()
         with path.open("a", newline="") as fh:
-            writer = csv.DictWriter(fh, fieldnames=METRIC_FIELDS)
+            writer = csv.DictWriter(fh, fieldnames=self._metric_columns)
             if new:
                 writer.writeheader()
-            writer.writerow({k: row.get(k, "") for k in METRIC_FIELDS})
+            writer.writerow({k: row.get(k, "") for k in self._metric_columns})
