@@ -291,7 +291,7 @@ def _llm_server(args: argparse.Namespace) -> int:
                 "Ctrl-C stops it",
                 flush=True,
             )
-            while server._proc is not None and server._proc.poll() is None:
+            while server.running():
                 time.sleep(0.5)
             raise MaplError(f"the llama.cpp server stopped: {server.log_tail()}")
     print("llm-server stopped", flush=True)

@@ -136,6 +136,10 @@ class LocalLLMServer:
                 time.sleep(0.25)
         raise MaplError(f"the llama.cpp server did not answer within {wait_s:g} s (log: {self.log_path})")
 
+    def running(self) -> bool:
+        """Whether the server process is alive."""
+        return self._proc is not None and self._proc.poll() is None
+
     def log_tail(self, lines: int = 3) -> str:
         try:
             text = Path(self.log_path).read_text(errors="replace") if self.log_path else ""
