@@ -17,6 +17,7 @@ class RunFolder:
     METRICS = "metrics.csv"
     TRAIN_LOG = "train.log"
     SUMMARY = "summary.json"
+    EVAL = "eval.json"  # mapl eval's result
     CHECKPOINTS = "checkpoints"
     LATEST = "latest.pt"  # in CHECKPOINTS
     SCORER = "scorer.pt"  # in CHECKPOINTS
@@ -40,6 +41,7 @@ class RunFolder:
     metrics = property(lambda self: self.root / self.METRICS)
     train_log = property(lambda self: self.root / self.TRAIN_LOG)
     summary = property(lambda self: self.root / self.SUMMARY)
+    evaluation = property(lambda self: self.root / self.EVAL)
     checkpoints = property(lambda self: self.root / self.CHECKPOINTS)
     latest = property(lambda self: self.root / self.CHECKPOINTS / self.LATEST)
     scorer = property(lambda self: self.root / self.CHECKPOINTS / self.SCORER)

@@ -95,7 +95,7 @@ def run_eval(args: argparse.Namespace) -> int:
     levels = parse_levels(args.levels)
     if not args.level_seconds > 0:
         raise ConfigError(f"--level-seconds must be positive, got {args.level_seconds}")
-    out = check_output_file(args.out or run / "eval.json", "--out")
+    out = check_output_file(args.out or RunFolder(run).evaluation, "--out")
     config = rd.load_config(run)
     read_checkpoint(ckpt)
     env_dict = dict(rd.env_config_to_dict(config.env), num_envs=args.num_envs)

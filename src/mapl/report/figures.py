@@ -73,7 +73,7 @@ class SweepRuns:
         return self._metrics[run.run_id]
 
     def evaluation(self, run: Run) -> dict[str, Any] | None:
-        path = run.path / "eval.json"
+        path = RunFolder(run.path).evaluation
         return read_json(path, "evaluation") if path.is_file() else None
 
     def terrains(self) -> list[str]:

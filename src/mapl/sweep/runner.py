@@ -41,7 +41,7 @@ def run_status(run_dir: Path, iterations: int, needs_eval: bool) -> str:
     """'done', 'eval' (trained, not evaluated), 'resume' (interrupted) or 'new'."""
     done = completed_iterations(run_dir)
     if done >= iterations and RunFolder(run_dir).latest.is_file():
-        return "eval" if needs_eval and not (run_dir / "eval.json").is_file() else "done"
+        return "eval" if needs_eval and not RunFolder(run_dir).evaluation.is_file() else "done"
     if RunFolder(run_dir).latest.is_file():
         return "resume"
     return "new"
