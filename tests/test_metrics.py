@@ -32,12 +32,15 @@ def test_difficulty_weighting_is_r_times_level_plus_one_over_rows():
         metrics={"lin_vel_tracking": np.array([1.0, 0.5]), "ang_vel_tracking": np.array([0.2, 0.2]),
                  "expert_reward": np.array([0.1, 0.3])},
         terrain_levels=np.array([0, 9]), base_height=np.array([0.3, 0.3]),
+        state_record={"done": np.array([True, False]), "time_out": np.array([False, False])},
+        cfg=types.SimpleNamespace(policy_dt=0.02),
     )  # fmt: skip
     metrics.update(env)
     out = metrics.means()
     assert out["lin_vel_tracking"] == pytest.approx(0.75)
     assert out["lin_vel_tracking_weighted"] == pytest.approx((1.0 * 1 / 10 + 0.5 * 10 / 10) / 2)
     assert out["expert_reward"] == pytest.approx(0.2)
+    assert out["falls_per_min"] == pytest.approx(0.5 * 60 / 0.02)  # one of two robots fell in this step
 
 
 class ScriptedEnv:
