@@ -19,7 +19,7 @@ import json
 import shutil
 from pathlib import Path
 
-from results_index import INDEX, ROOT, read_index
+from results_index import INDEX, ROOT, read_index, write_index
 
 KEPT = ("config.yaml", "metrics.csv", "eval.json", "summary.json", "rounds.jsonl")
 SWEEP_FILE = "sweep.json"
@@ -61,11 +61,7 @@ def update_index(rows: list[dict[str, str]], index: Path = INDEX) -> list[dict[s
     keys = {(r["terrain"], r["method"], r["seed"]) for r in rows}
     old = read_index(index)
     dropped = [r for r in old if (r["terrain"], r["method"], r["seed"]) in keys and r["setting"].startswith("default")]
-    new = [r for r in old if r not in dropped] + rows
-    with index.open("w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=["terrain", "method", "setting", "seed", "csv"])
-        writer.writeheader()
-        writer.writerows(new)
+    write_index([r for r in old if r not in dropped] + rows, index)
     return dropped
 
 

@@ -161,12 +161,15 @@ def add_run(run_dir: Path, setting: str, index: Path = INDEX) -> dict[str, str]:
     (ROOT / copy).parent.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(run_dir / "metrics.csv", ROOT / copy)
     row = {"terrain": terrain, "method": method, "setting": setting, "seed": str(seed), "csv": copy.as_posix()}
-    rows = [r for r in read_index(index) if r["csv"] != row["csv"]] + [row]
+    write_index([r for r in read_index(index) if r["csv"] != row["csv"]] + [row], index)
+    return row
+
+
+def write_index(rows: list[dict[str, str]], index: Path = INDEX) -> None:
     with index.open("w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=list(row))
+        writer = csv.DictWriter(fh, fieldnames=["terrain", "method", "setting", "seed", "csv"])
         writer.writeheader()
         writer.writerows(rows)
-    return row
 
 
 def _num(value: float | None, digits: int = 3) -> str:
