@@ -41,6 +41,8 @@ def test_a_preset_sizes_the_run_and_the_env_off_the_plane(tmp_path):
     assert cpu.mapl.scorer == {"embed_dim": 128, "ff_dim": 256} and paper.mapl.scorer == {}
     assert cpu.env.height_scan is False and resolve(tmp_path, terrain="stairs", preset="paper").env.height_scan
     assert resolve(tmp_path, terrain="stairs", sets=["env.height_scan=true"]).env.height_scan  # --set wins
+    assert cpu.env.max_init_level == 0 and resolve(tmp_path, terrain="stairs", preset="paper").env.max_init_level == 5
+    assert resolve(tmp_path, terrain="stairs", sets=["env.max_init_level=5"]).env.max_init_level == 5
 
 
 def test_the_backend_flag_wins_over_the_file_and_set(tmp_path):

@@ -28,7 +28,9 @@ class Preset:
 #: paper's scorer, Legged Gym's height scan. "cpu": 1024 envs and 128x3 nets, about 1.6 s per iteration on 2 cores
 #: (docs/benchmarks.md); the scorer at the paper's depth and heads, half its width; blind (proprioception only) on
 #: uneven terrain: with the 187-point height scan MAPL did not learn on waves within 300 iterations at 1024 envs
-#: and learned at once without it (docs/training.md, "Uneven terrain on two cores").
+#: and learned at once without it; and every robot starts on the curriculum's row 0, not rows 0-5: an untrained
+#: policy otherwise spends a third of a CPU-sized run being sent down (docs/training.md, "Uneven terrain on two
+#: cores").
 PRESETS: dict[str, Preset] = {
     "paper": Preset("paper", 4096),
     "cpu": Preset(
@@ -36,7 +38,7 @@ PRESETS: dict[str, Preset] = {
         1024,
         train={"actor": {"hidden_dims": [128, 128, 128]}, "critic": {"hidden_dims": [128, 128, 128]}},
         scorer={"embed_dim": 128, "ff_dim": 256},
-        rough_env={"height_scan": False},
+        rough_env={"height_scan": False, "max_init_level": 0},
     ),
 }
 
