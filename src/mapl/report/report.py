@@ -202,7 +202,7 @@ def write_report(runs_dir: Path, out_dir: Path | None = None) -> Path:
         f"({os.cpu_count()} CPU cores, {platform.machine()}, {platform.python_implementation()} "
         f"{platform.python_version()}), {time.strftime('%Y-%m-%d %H:%M')}.",
         f"{len(sweep.runs)} runs with results, budgets of {budgets(manifest)} PPO iterations; teachers: "
-        + ", ".join(f"{k} ({v} runs)" for k, v in sorted(kinds.items()))
+        + ", ".join(f"{k} ({v} run{'' if v == 1 else 's'})" for k, v in sorted(kinds.items()))
         + ".",
         "",
     ]
