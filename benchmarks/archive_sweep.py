@@ -14,12 +14,13 @@ replacing an older row of the same terrain, method, seed and setting family.
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import shutil
 from pathlib import Path
 
 from results_index import INDEX, ROOT, read_index, write_index
+
+from mapl.sweep.runner import completed_iterations
 
 KEPT = ("config.yaml", "metrics.csv", "eval.json", "summary.json", "rounds.jsonl")
 SWEEP_FILE = "sweep.json"
@@ -42,8 +43,7 @@ def archive(runs_dir: Path, to: Path, only: str = "") -> list[dict[str, str]]:
             if (source / name).is_file():
                 shutil.copyfile(source / name, to / run_id / name)
         entries[run_id] = entry
-        with (source / "metrics.csv").open() as fh:
-            done = sum(1 for _ in csv.DictReader(fh))
+        done = completed_iterations(source)
         setting = "default" if done >= int(entry["iterations"]) else "default-partial"
         csv_path = (to / run_id / "metrics.csv").resolve()
         csv_path = csv_path.relative_to(ROOT).as_posix() if csv_path.is_relative_to(ROOT) else str(csv_path)

@@ -39,12 +39,12 @@ def completed_iterations(run_dir: Path) -> int:
 
 def run_status(run_dir: Path, iterations: int, needs_eval: bool) -> str:
     """'done', 'eval' (trained, not evaluated), 'resume' (interrupted) or 'new'."""
-    done = completed_iterations(run_dir)
-    if done >= iterations and RunFolder(run_dir).latest.is_file():
-        return "eval" if needs_eval and not RunFolder(run_dir).evaluation.is_file() else "done"
-    if RunFolder(run_dir).latest.is_file():
-        return "resume"
-    return "new"
+    folder = RunFolder(run_dir)
+    if not folder.latest.is_file():
+        return "new"
+    if completed_iterations(run_dir) >= iterations:
+        return "eval" if needs_eval and not folder.evaluation.is_file() else "done"
+    return "resume"
 
 
 def train_command(spec: RunSpec, run_dir: Path, iterations: int, threads: int, status: str) -> list[str]:
