@@ -111,6 +111,18 @@ def test_a_reward_floor_run_earns_no_negative_reward_and_resumes_with_the_same_f
         assert float(list(csv.DictReader(fh))[-1]["reward_mean"]) >= 0  # the floor is set again on resume
 
 
+def test_raw_heads_an_offset_and_a_blended_swap_reach_the_reward_ppo_sees(tmp_path):
+    run = tmp_path / "variants"
+    flags = [*TINY, "--reward-mode", "potential", "--set", "mapl.reward_offset=10", "--set", "mapl.swap_blend=1",
+             "--set", "mapl.normalise_heads=false"]  # fmt: skip
+    assert main(["train", "--iterations", "3", "--out", str(run), *flags]) == 0  # a blended swap after iteration 1
+    with (run / "metrics.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == 3 and all(float(r["reward_mean"]) > 5 for r in rows)  # the offset dwarfs sigma's steps
+    cfg = (run / "config.yaml").read_text()
+    assert "swap_blend: 1" in cfg and "normalise_heads: false" in cfg
+
+
 @pytest.mark.slow
 def test_kill_minus_nine_then_resume_relabels_nothing(tmp_path):
     run = tmp_path / "killed"

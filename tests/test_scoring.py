@@ -191,6 +191,55 @@ def test_a_reward_floor_makes_all_but_the_lowest_states_earn_more_than_a_fall():
             mapl_config_from_dict({"reward_floor": bad})
 
 
+def test_raw_heads_and_an_offset_change_the_score_reward_by_their_constants():
+    rng = np.random.default_rng(3)
+    model = PreferenceScorer(ScorerConfig(**SMALL)).eval()
+    model.normalise_heads(torch.randn(2000, STATE_DIM) * 2)
+    lambdas = np.array([1.5, 1.0, 0.1], np.float32)
+    record = fake_record(2, np.array([2, 5]), rng)
+    z = LearnedReward(model, lambdas, 2, 3, mode="score")(FakeEnv({k: v.copy() for k, v in record.items()}))
+    raw_reward = LearnedReward(model, lambdas, 2, 3, mode="score", normalise=False)
+    raw = raw_reward(FakeEnv({k: v.copy() for k, v in record.items()}))
+    with torch.no_grad():
+        heads = model.score_states(torch.from_numpy(raw_reward.last_states))
+    np.testing.assert_allclose(raw, (heads.numpy() * lambdas).sum(1), rtol=1e-5, atol=1e-6)
+    assert not np.allclose(raw, z)  # the z-scoring's per-head shift and scale are gone
+    shifted = LearnedReward(model, lambdas, 2, 3, mode="score", offset=-1.0, scale=0.5)
+    np.testing.assert_allclose(shifted(FakeEnv(record)), (z - 1.0) * 0.5, rtol=1e-5, atol=1e-6)
+    with pytest.raises(ConfigError, match="swap_blend"):
+        mapl_config_from_dict({"swap_blend": -1})
+
+
+def test_a_blended_swap_moves_sigma_from_the_old_scorer_to_the_new_one_step_by_step():
+    rng = np.random.default_rng(4)
+    old, new = (PreferenceScorer(ScorerConfig(**SMALL)).eval() for _ in range(2))
+    lambdas = np.array([1.5, 1.0, 0.1], np.float32)
+    records = [fake_record(2, np.array([t, t]), rng) for t in range(1, 7)]
+    for r in records:
+        r["done"][:], r["time_out"][:] = 0, 0
+
+    def sigmas(scorer):
+        reward = LearnedReward(scorer, lambdas, 2, 3, mode="score")
+        return np.array([reward(FakeEnv({k: v.copy() for k, v in r.items()})) for r in records])
+
+    before, after = sigmas(old), sigmas(new)
+    blended = LearnedReward(old, lambdas, 2, 3, mode="score")
+    got = [blended(FakeEnv({k: v.copy() for k, v in records[0].items()}))]
+    blended.swap_scorer(new, blend_steps=4)
+    got += [blended(FakeEnv({k: v.copy() for k, v in r.items()})) for r in records[1:]]
+    for t, weight in enumerate([0.0, 0.25, 0.5, 0.75, 1.0, 1.0]):
+        np.testing.assert_allclose(got[t], weight * after[t] + (1 - weight) * before[t], rtol=1e-5, atol=1e-5)
+    assert blended.previous is None  # the old scorer is let go once the blend ends
+
+    potential = LearnedReward(old, lambdas, 2, 3)
+    first = potential(FakeEnv({k: v.copy() for k, v in records[0].items()}))
+    potential.swap_scorer(new, blend_steps=4)
+    second = potential(FakeEnv({k: v.copy() for k, v in records[1].items()}))
+    assert (first == 0).all() and (second != 0).all()  # a blended swap does not restart the potential
+    potential.swap_scorer(old)
+    assert (potential(FakeEnv({k: v.copy() for k, v in records[2].items()})) == 0).all()  # a jump does
+
+
 def test_live_features_sum_a_trailing_window_within_the_episode():
     rng = np.random.default_rng(2)
     live = LiveStateFeatures(1, interval=3)

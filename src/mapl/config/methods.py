@@ -40,6 +40,9 @@ class MaplConfig:
     scorer_update: str = "retrain"  # or "finetune"
     reward_mode: str = "score"  # "potential" is the paper's r_t = sigma(s_t) - sigma(s_{t-1}) (docs/mapl.md)
     reward_scale: float = 1.0
+    reward_offset: float = 0.0  # a constant added to every step's reward (before reward_scale)
+    normalise_heads: bool = True  # z-score each head over the buffer; False: the scorer's raw scores
+    swap_blend: int = 0  # PPO iterations over which sigma moves from the old scorer to the new one (0: a jump)
     # None, or a quantile q in [0, 1): sigma is measured from its q-quantile over the buffer and clipped at 0, so
     # that staying up earns more than a fall (rewards/learned.py, LearnedReward.set_floor)
     reward_floor: float | None = None
@@ -68,6 +71,8 @@ class MaplConfig:
             and 0.0 <= self.reward_floor < 1.0
         ):  # fmt: skip
             raise ConfigError(f"mapl.reward_floor must be null or a quantile in [0, 1), got {self.reward_floor!r}")
+        if int(self.swap_blend) < 0:
+            raise ConfigError(f"mapl.swap_blend must be >= 0 iterations, got {self.swap_blend!r}")
         if self.scorer_update not in ("retrain", "finetune"):
             raise ConfigError(f"scorer_update must be 'retrain' or 'finetune', got {self.scorer_update!r}")
         for name in ("votes", "horizon", "states", "buffer_size", "initial_trajectories", "initial_pairs",

@@ -252,9 +252,13 @@ class MaplLoop:
         """How much sigma moves when ``new`` replaces ``old``, on the buffer's states: the correlation of the two
         and the RMS change in units of the old sigma's spread (the reward jump a critic must absorb)."""
         lambdas = torch.as_tensor(self.lambdas)
+
+        def sigma(scorer: PreferenceScorer) -> np.ndarray:
+            heads = scorer.score_states(states)
+            return ((scorer.normalised(heads) if self.cfg.normalise_heads else heads) @ lambdas).numpy()
+
         with torch.inference_mode():
-            before = (old.normalised(old.score_states(states)) @ lambdas).numpy()
-            after = (new.normalised(new.score_states(states)) @ lambdas).numpy()
+            before, after = sigma(old), sigma(new)
         spread = float(before.std()) or 1.0
         corr = float(np.corrcoef(before, after)[0, 1]) if before.std() > 0 and after.std() > 0 else float("nan")
         return {"swap_sigma_corr": corr, "swap_sigma_change": float(np.sqrt(np.mean((after - before) ** 2))) / spread}
@@ -267,12 +271,13 @@ class MaplLoop:
             gamma = float(self.trainer.config.train["algorithm"]["gamma"])
             cfg = self.cfg
             self.reward = LearnedReward(self.scorer, self.lambdas, self.env.num_envs, interval, cfg.reward_mode,
-                                        cfg.reward_scale, cfg.terminal_potential, boundary, gamma)  # fmt: skip
+                                        cfg.reward_scale, cfg.terminal_potential, boundary, gamma,
+                                        cfg.normalise_heads, cfg.reward_offset)  # fmt: skip
             self.env.reward = self.reward
             if self.cfg.privileged_critic:
                 self.env.critic_inputs = self.reward.critic_inputs
         else:
-            self.reward.swap_scorer(self.scorer)
+            self.reward.swap_scorer(self.scorer, self.cfg.swap_blend * self.trainer.steps_per_iter)
         if self.cfg.reward_floor is not None and len(self.buffer):  # the buffer the scorer was normalised on
             states = stack_features(self.buffer.all().features).reshape(-1, STATE_DIM)
             self.reward.set_floor(states, self.cfg.reward_floor)

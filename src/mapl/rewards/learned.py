@@ -8,6 +8,11 @@ Episode boundaries (``potential.PotentialDifference``): the first step of every 
 does the step after a scorer swap; with ``terminal_potential="zero"`` a fall ends in potential 0 (a time-out
 keeps sigma(s_T): the episode was cut, not ended). With ``mode="score"`` (the paper's ablation) r_t = sigma(s_t).
 
+Variants measured in docs/benchmarks.md: raw heads (``normalise=False``: Bradley-Terry fixes each head only up to
+a constant, which the score mode then pays every step), a constant ``offset`` added to every step's reward, and a
+blended swap (``swap_scorer(..., blend_steps=n)``: sigma moves from the old scorer's to the new one's over n steps
+instead of jumping).
+
 The reward replaces the env's reward completely; the env still computes and logs the expert terms.
 """
 
@@ -54,6 +59,8 @@ class LearnedReward:
         terminal_potential: str = "state",
         boundary: str = "paper",
         gamma: float = 0.99,
+        normalise: bool = True,
+        offset: float = 0.0,
     ):
         if mode not in ("potential", "score"):
             raise ConfigError(f"learned reward mode must be 'potential' or 'score', got {mode!r}")
@@ -64,6 +71,8 @@ class LearnedReward:
         self.lambdas = torch.as_tensor(lambdas, dtype=torch.float32)
         self.mode = mode
         self.scale = scale
+        self.normalise = normalise
+        self.offset = offset
         self.features = LiveStateFeatures(num_envs, interval)
         self.difference = PotentialDifference(num_envs, boundary, gamma)
         self.last_heads = np.zeros((num_envs, len(lambdas)), dtype=np.float32)
@@ -71,11 +80,27 @@ class LearnedReward:
         self.last_states = np.zeros((num_envs, self.features.out.shape[1]), dtype=np.float32)
         #: None, or a level subtracted from sigma, which is then at least 0 (``set_floor``)
         self.floor: float | None = None
+        #: during a blended swap: the scorer being replaced, and the steps and total of the blend
+        self.previous: PreferenceScorer | None = None
+        self.blend_left = 0
+        self.blend_steps = 0
 
-    def swap_scorer(self, scorer: PreferenceScorer) -> None:
-        """Use a retrained scorer from the next step on (the potential restarts: no cross-model differences)."""
+    def swap_scorer(self, scorer: PreferenceScorer, blend_steps: int = 0) -> None:
+        """Use a retrained scorer from the next step on. Without a blend the potential restarts (no cross-model
+        differences); with ``blend_steps`` sigma moves linearly from the old scorer's to the new one's over that
+        many steps, so each step's change is small and the potential runs on."""
+        if blend_steps > 0:
+            self.previous, self.blend_left, self.blend_steps = self.scorer, int(blend_steps), int(blend_steps)
+        else:
+            self.previous, self.blend_left = None, 0
+            self.difference.restart()
         self.scorer = scorer.eval()
-        self.difference.restart()
+
+    def heads(self, states: torch.Tensor, scorer: PreferenceScorer | None = None) -> torch.Tensor:
+        """Per-head scores (N, K) of ``scorer`` (the installed one by default), z-scored unless raw heads."""
+        scorer = scorer or self.scorer
+        raw = scorer.score_states(states)
+        return scorer.normalised(raw) if self.normalise else raw
 
     def set_floor(self, states: np.ndarray, quantile: float | None) -> None:
         """Measure sigma from its ``quantile`` over reference states (N, D), e.g. the buffer's, clipped at 0.
@@ -87,13 +112,19 @@ class LearnedReward:
             self.floor = None
             return
         with torch.inference_mode():
-            heads = self.scorer.normalised(self.scorer.score_states(torch.from_numpy(states)))
+            heads = self.heads(torch.from_numpy(states))
             self.floor = float(torch.quantile((heads @ self.lambdas).double(), quantile))
 
     def potential(self, states: np.ndarray) -> np.ndarray:
         """sigma(s) (N,) and the normalised per-head scores (N, K) for state vectors (N, D)."""
         with torch.inference_mode():
-            heads = self.scorer.normalised(self.scorer.score_states(torch.from_numpy(states)))
+            heads = self.heads(torch.from_numpy(states))
+            if self.previous is not None:  # a blended swap: new weight rises from 1/n to 1
+                weight = 1.0 - (self.blend_left - 1) / self.blend_steps
+                heads = weight * heads + (1.0 - weight) * self.heads(torch.from_numpy(states), self.previous)
+                self.blend_left -= 1
+                if self.blend_left == 0:
+                    self.previous = None
             sigma = (heads @ self.lambdas).numpy().astype(np.float64)
         self.last_heads = heads.numpy()
         return sigma if self.floor is None else np.maximum(sigma - self.floor, 0.0)
@@ -111,7 +142,7 @@ class LearnedReward:
             if self.terminal_potential == "zero":
                 absorbing = np.asarray(record["done"], bool) & ~time_out
             reward = self.difference(sigma, record["episode_step"], absorbing, time_out)
-        return reward * self.scale
+        return (reward + self.offset) * self.scale
 
     def critic_inputs(self, dones: np.ndarray) -> np.ndarray:
         """What the reward was computed from, for a privileged critic: the scorer's standardised inputs, the
