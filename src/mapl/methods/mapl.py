@@ -32,7 +32,7 @@ from mapl.errors import ConfigError, MaplError
 from mapl.methods.registry import initial_policy_steps
 from mapl.objectives.prompts import build_queries
 from mapl.objectives.spec import load_objectives
-from mapl.rewards.learned import LAMBDA_PRESETS, LearnedReward, critic_width, resolve_lambdas
+from mapl.rewards.learned import LAMBDA_PRESETS, LearnedReward, critic_width, head_scores, resolve_lambdas
 from mapl.run_folder import RunFolder, write_atomic
 from mapl.scoring.model import PreferenceScorer, ScorerConfig
 from mapl.scoring.train import PairData, ScorerTrainConfig, train_scorer
@@ -252,13 +252,8 @@ class MaplLoop:
         """How much sigma moves when ``new`` replaces ``old``, on the buffer's states: the correlation of the two
         and the RMS change in units of the old sigma's spread (the reward jump a critic must absorb)."""
         lambdas = torch.as_tensor(self.lambdas)
-
-        def sigma(scorer: PreferenceScorer) -> np.ndarray:
-            heads = scorer.score_states(states)
-            return ((scorer.normalised(heads) if self.cfg.normalise_heads else heads) @ lambdas).numpy()
-
         with torch.inference_mode():
-            before, after = sigma(old), sigma(new)
+            before, after = ((head_scores(s, states, self.cfg.normalise_heads) @ lambdas).numpy() for s in (old, new))
         spread = float(before.std()) or 1.0
         corr = float(np.corrcoef(before, after)[0, 1]) if before.std() > 0 and after.std() > 0 else float("nan")
         return {"swap_sigma_corr": corr, "swap_sigma_change": float(np.sqrt(np.mean((after - before) ** 2))) / spread}

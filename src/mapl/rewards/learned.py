@@ -45,6 +45,12 @@ def resolve_lambdas(objectives: Sequence[str], weights: Mapping[str, float]) -> 
     return np.array([float(weights[name]) for name in objectives], dtype=np.float32)
 
 
+def head_scores(scorer: PreferenceScorer, states: torch.Tensor, normalise: bool = True) -> torch.Tensor:
+    """A scorer's per-head scores (N, K) of state vectors, z-scored over its reference states unless raw."""
+    raw = scorer.score_states(states)
+    return scorer.normalised(raw) if normalise else raw
+
+
 class LearnedReward:
     """Callable ``reward(env) -> (N,)`` for ``RewardWrapper``: read from the env's state record of the step."""
 
@@ -98,9 +104,7 @@ class LearnedReward:
 
     def heads(self, states: torch.Tensor, scorer: PreferenceScorer | None = None) -> torch.Tensor:
         """Per-head scores (N, K) of ``scorer`` (the installed one by default), z-scored unless raw heads."""
-        scorer = scorer or self.scorer
-        raw = scorer.score_states(states)
-        return scorer.normalised(raw) if self.normalise else raw
+        return head_scores(scorer or self.scorer, states, self.normalise)
 
     def set_floor(self, states: np.ndarray, quantile: float | None) -> None:
         """Measure sigma from its ``quantile`` over reference states (N, D), e.g. the buffer's, clipped at 0.
@@ -118,10 +122,11 @@ class LearnedReward:
     def potential(self, states: np.ndarray) -> np.ndarray:
         """sigma(s) (N,) and the normalised per-head scores (N, K) for state vectors (N, D)."""
         with torch.inference_mode():
-            heads = self.heads(torch.from_numpy(states))
+            inputs = torch.from_numpy(states)
+            heads = self.heads(inputs)
             if self.previous is not None:  # a blended swap: new weight rises from 1/n to 1
                 weight = 1.0 - (self.blend_left - 1) / self.blend_steps
-                heads = weight * heads + (1.0 - weight) * self.heads(torch.from_numpy(states), self.previous)
+                heads = weight * heads + (1.0 - weight) * self.heads(inputs, self.previous)
                 self.blend_left -= 1
                 if self.blend_left == 0:
                     self.previous = None
