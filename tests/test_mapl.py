@@ -123,6 +123,18 @@ def test_raw_heads_an_offset_and_a_blended_swap_reach_the_reward_ppo_sees(tmp_pa
     assert "swap_blend: 1" in cfg and "normalise_heads: false" in cfg
 
 
+def test_early_rounds_run_before_the_regular_schedule_and_resume_on_it(tmp_path):
+    run = tmp_path / "early"
+    flags = [*TINY, "--update-every", "3", "--set", "mapl.early_updates=[1, 2, 9]"]  # the last flag wins
+    assert main(["train", "--iterations", "4", "--out", str(run), *flags]) == 0
+    rounds = [json.loads(line) for line in (run / "rounds.jsonl").read_text().splitlines()]
+    assert [r["iteration"] for r in rounds] == [-1, 0, 1, 2]  # after 1 and 2 iterations (early), after 3 (T_P)
+    assert main(["train", "--resume", "--iterations", "6", "--out", str(run), "--no-progress"]) == 0
+    rounds = [json.loads(line) for line in (run / "rounds.jsonl").read_text().splitlines()]
+    assert [r["iteration"] for r in rounds] == [-1, 0, 1, 2, 5, 8]  # T_P after 6 and 9 (9 is also early: one round)
+    assert logged_iterations(run) == list(range(10))
+
+
 @pytest.mark.slow
 def test_kill_minus_nine_then_resume_relabels_nothing(tmp_path):
     run = tmp_path / "killed"

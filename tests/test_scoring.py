@@ -208,6 +208,11 @@ def test_raw_heads_and_an_offset_change_the_score_reward_by_their_constants():
     np.testing.assert_allclose(shifted(FakeEnv(record)), (z - 1.0) * 0.5, rtol=1e-5, atol=1e-6)
     with pytest.raises(ConfigError, match="swap_blend"):
         mapl_config_from_dict({"swap_blend": -1})
+    with pytest.raises(ConfigError, match="early_updates"):
+        mapl_config_from_dict({"early_updates": [10, 0]})
+    with pytest.raises(ConfigError, match="early_updates"):
+        mapl_config_from_dict({"early_updates": 10})
+    assert mapl_config_from_dict({"early_updates": [25, 10, 10]}).early_updates == [10, 25]
 
 
 def test_a_blended_swap_moves_sigma_from_the_old_scorer_to_the_new_one_step_by_step():

@@ -32,6 +32,9 @@ class MaplConfig:
     initial_pairs: int = 500
     initial_labels: str | None = None  # a label store whose labelled pairs are the initial round (docs/ui.md)
     update_every: int = 50  # T_P, in PPO iterations (the paper: 100; docs/mapl.md measures both)
+    # extra rounds after these many PPO iterations, on top of every T_P-th: early rounds relabel the states the
+    # policy reaches first, before a scorer fit on the initial policy alone has steered it for T_P iterations
+    early_updates: list[int] = field(default_factory=list)
     pairs_per_update: int = 500
     max_training_pairs: int = 1000  # the scorer trains on the newest labelled pairs
     label_falls: bool = False  # falls in an episode's first H steps become padded trajectories too
@@ -73,6 +76,9 @@ class MaplConfig:
             raise ConfigError(f"mapl.reward_floor must be null or a quantile in [0, 1), got {self.reward_floor!r}")
         if int(self.swap_blend) < 0:
             raise ConfigError(f"mapl.swap_blend must be >= 0 iterations, got {self.swap_blend!r}")
+        if any(int(n) < 1 for n in self.early_updates):
+            raise ConfigError(f"mapl.early_updates must be PPO iteration counts >= 1, got {self.early_updates!r}")
+        self.early_updates = sorted({int(n) for n in self.early_updates})
         if self.scorer_update not in ("retrain", "finetune"):
             raise ConfigError(f"scorer_update must be 'retrain' or 'finetune', got {self.scorer_update!r}")
         for name in ("votes", "horizon", "states", "buffer_size", "initial_trajectories", "initial_pairs",

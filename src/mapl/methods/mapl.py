@@ -126,22 +126,29 @@ class MaplLoop:
 
     def train(self, iterations: int, show_progress: bool = True) -> dict[str, float]:
         """Steps 2 and 3 of Algorithm 1 for ``iterations`` PPO iterations: a new round after every T_P-th."""
-        trainer, every = self.trainer, self.cfg.update_every
+        trainer = self.trainer
         end = trainer.next_iteration + iterations
         metrics: dict[str, float] = {}
         with trainer.progress_bar(end, show_progress):
             self._round_if_due()  # a run stopped between a block's last iteration and its round
             while trainer.next_iteration < end:
-                block = min(every - trainer.next_iteration % every, end - trainer.next_iteration)
+                block = min(self._next_round_after(trainer.next_iteration), end) - trainer.next_iteration
                 metrics = trainer.train(block) or metrics  # PPO on the installed reward
                 self._round_if_due()
         return metrics
 
+    def _next_round_after(self, done: int) -> int:
+        """The smallest iteration count above ``done`` after which a round is due."""
+        every = self.cfg.update_every
+        regular = (done // every + 1) * every
+        return min([n for n in self.cfg.early_updates if n > done] + [regular])
+
     def _round_if_due(self) -> None:
-        """After the T_P-th iteration of a block: sample, label, fit and install a new scorer (once)."""
-        last = self.trainer.next_iteration - 1
-        if last >= 0 and (last + 1) % self.cfg.update_every == 0 and last > self.state["last_update_iteration"]:
-            self.run_round(iteration=last)
+        """After the T_P-th iteration of a block, or an early round's: sample, label, fit and install a new scorer
+        (once)."""
+        done = self.trainer.next_iteration
+        if done and self._next_round_after(done - 1) == done and done - 1 > self.state["last_update_iteration"]:
+            self.run_round(iteration=done - 1)
             self._install_reward()
 
     # ------------------------------------------------------------------------------------- one round
