@@ -73,6 +73,7 @@ def test_an_older_run_gets_the_settings_it_ran_with(tmp_path):
         del data["mapl"][key]
     old = RunConfig.from_dict(data)
     assert old.mapl.privileged_critic is False and old.mapl.terminal_potential == "state"
+    assert old.mapl.early_updates == []
 
 
 @pytest.mark.parametrize(

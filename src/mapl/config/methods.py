@@ -116,7 +116,9 @@ def run_size_defaults(num_envs: int) -> dict[str, int]:
 
 
 #: What a run folder written before these settings existed ran with (its config.yaml lacks them).
-LEGACY_SETTINGS: dict[str, Any] = {"privileged_critic": False, "value_baseline": "none", "terminal_potential": "state"}
+LEGACY_SETTINGS: dict[str, Any] = {
+    "privileged_critic": False, "value_baseline": "none", "terminal_potential": "state", "early_updates": [],
+}  # fmt: skip
 
 
 def mapl_config_from_dict(data: dict[str, Any] | None) -> MaplConfig:
