@@ -26,6 +26,8 @@ def test_each_source_overrides_the_ones_before_it(tmp_path):
     lapp = {"method": "lapp", "terrain": "waves"}
     assert resolve(tmp_path, **lapp).mapl.update_every == LAPP_DEFAULTS["update_every"] == 100
     assert resolve(tmp_path, method="mapl").mapl.update_every == 50  # MAPL's own default
+    assert resolve(tmp_path, method="mapl").mapl.early_updates == [10, 25]
+    assert resolve(tmp_path, **lapp).mapl.early_updates == []
     file = {"mapl": {"update_every": 30}, "env": {"num_envs": 8}}
     assert resolve(tmp_path, file, **lapp).mapl.update_every == 30
     sets = ["mapl.update_every=40", "env.num_envs=6"]

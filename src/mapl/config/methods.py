@@ -34,7 +34,8 @@ class MaplConfig:
     update_every: int = 50  # T_P, in PPO iterations (the paper: 100; docs/mapl.md measures both)
     # extra rounds after these many PPO iterations, on top of every T_P-th: early rounds relabel the states the
     # policy reaches first, before a scorer fit on the initial policy alone has steered it for T_P iterations
-    early_updates: list[int] = field(default_factory=list)
+    # (docs/benchmarks.md, "Early rounds"; the paper: none)
+    early_updates: list[int] = field(default_factory=lambda: [10, 25])
     pairs_per_update: int = 500
     max_training_pairs: int = 1000  # the scorer trains on the newest labelled pairs
     label_falls: bool = False  # falls in an episode's first H steps become padded trajectories too
@@ -172,6 +173,7 @@ LAPP_DEFAULTS: dict[str, Any] = {
     "pair_sampling": "random",
     "reward_mode": "score",
     "update_every": 100,  # as measured (docs/benchmarks.md); MAPL's own default is 50
+    "early_updates": [],  # LAPP as measured; MAPL's own default adds rounds after 10 and 25 iterations
     "max_training_pairs": 500,
     "scorer_train": {"label_noise": 0.1},
 }

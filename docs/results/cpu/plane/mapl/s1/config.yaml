@@ -152,6 +152,9 @@ mapl:
   initial_pairs: 500
   initial_labels: null
   update_every: 50
+  early_updates:
+  - 10
+  - 25
   pairs_per_update: 500
   max_training_pairs: 1000
   label_falls: false
@@ -160,6 +163,9 @@ mapl:
   scorer_update: retrain
   reward_mode: score
   reward_scale: 1.0
+  reward_offset: 0.0
+  normalise_heads: true
+  swap_blend: 0
   reward_floor: null
   privileged_critic: false
   value_baseline: none

@@ -152,6 +152,9 @@ mapl:
   initial_pairs: 500
   initial_labels: null
   update_every: 50
+  early_updates:
+  - 10
+  - 25
   pairs_per_update: 500
   max_training_pairs: 1000
   label_falls: false
