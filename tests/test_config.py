@@ -78,6 +78,18 @@ def test_an_older_run_gets_the_settings_it_ran_with(tmp_path):
     assert old.mapl.early_updates == []
 
 
+def test_mapl_ships_the_fixed_potential_difference_and_the_score_keeps_its_plain_critic(tmp_path):
+    mapl = resolve(tmp_path, method="mapl", num_envs=4).mapl
+    assert (mapl.reward_mode, mapl.privileged_critic, mapl.value_baseline) == ("potential", True, "potential")
+    assert mapl.terminal_potential == "zero" and mapl.early_updates == [10, 25]
+    score = resolve(tmp_path, method="mapl", num_envs=4, method_flags={"reward_mode": "score"}).mapl
+    assert (score.privileged_critic, score.value_baseline) == (False, "none")
+    lapp = resolve(tmp_path, method="lapp", num_envs=4).mapl
+    assert (lapp.reward_mode, lapp.privileged_critic, lapp.value_baseline) == ("score", False, "none")
+    with pytest.raises(ConfigError, match="reward_mode"):
+        resolve(tmp_path, method="mapl", num_envs=4, method_flags={"reward_mode": "difference"})
+
+
 @pytest.mark.parametrize(
     ("request_args", "message"),
     [

@@ -36,7 +36,7 @@ def sweep_dir(tmp_path_factory):
             "ablation": {"methods": ["mapl"], "variants": [{"name": "vel", "args": ["--objectives", "velocity"]},
                                                           {"name": "votes-1", "args": ["--votes", "1"]}]},
             "potential": {"methods": ["mapl"],
-                          "variants": [{"name": "potential", "args": ["--reward-mode", "potential"]}]},
+                          "variants": [{"name": "score", "args": ["--reward-mode", "score"]}]},
             "lambda": {"methods": ["mapl"], "variants": [{"name": "lam-vel-3", "args": ["--lambdas",
                                                                                          "velocity=3,stability=1,smoothness=0.1"]}]},
         },

@@ -31,7 +31,8 @@ def test_the_baseline_needs_the_privileged_critic_and_the_potential_reward():
     mapl_config_from_dict({"privileged_critic": True, "value_baseline": "potential", "reward_mode": "potential"})
     fixed = {"reward_mode": "potential", "privileged_critic": True}
     assert mapl_config_from_dict(fixed).value_baseline == "potential"  # "auto": with both
-    assert mapl_config_from_dict({}).value_baseline == "none"  # the shipped defaults: the score, a plain critic
+    assert mapl_config_from_dict({}).value_baseline == "potential"  # the shipped defaults: both
+    assert mapl_config_from_dict({"reward_mode": "score"}).value_baseline == "none"  # the score: a plain critic
     assert mapl_config_from_dict({**fixed, "privileged_critic": False}).value_baseline == "none"
     bad_settings = (
         {"privileged_critic": False, "value_baseline": "potential", "reward_mode": "potential"},

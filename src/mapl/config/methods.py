@@ -42,7 +42,7 @@ class MaplConfig:
     pair_sampling: str = "matched"  # "matched": partners with similar commands; "random": any two trajectories
     match_neighbours: int = 10
     scorer_update: str = "retrain"  # or "finetune"
-    reward_mode: str = "score"  # "potential" is the paper's r_t = sigma(s_t) - sigma(s_{t-1}) (docs/mapl.md)
+    reward_mode: str = "potential"  # the paper's r_t = sigma(s_t) - sigma(s_{t-1}); "score": r_t = sigma(s_t)
     reward_scale: float = 1.0
     reward_offset: float = 0.0  # a constant added to every step's reward (before reward_scale)
     normalise_heads: bool = True  # z-score each head over the buffer; False: the scorer's raw scores
@@ -50,11 +50,13 @@ class MaplConfig:
     # None, or a quantile q in [0, 1): sigma is measured from its q-quantile over the buffer and clipped at 0, so
     # that staying up earns more than a fall (rewards/learned.py, LearnedReward.set_floor)
     reward_floor: float | None = None
-    privileged_critic: bool = False  # the critic also sees the scorer's inputs, head scores and sigma
+    # the critic also sees the scorer's inputs, head scores and sigma; None: with the potential reward only (the
+    # critic must reproduce sigma to see the difference's signal: docs/benchmarks.md, "The potential difference")
+    privileged_critic: bool | None = None
     # "potential": V(s) = W(s) - sigma(s) (rewards/value_baseline.py); "auto": that with the potential reward and
     # the privileged critic, "none" otherwise
     value_baseline: str = "auto"
-    terminal_potential: str = "state"  # "zero": a fall ends in potential 0 (rewards/potential.py); "state": sigma(s_T)
+    terminal_potential: str = "zero"  # a fall ends in potential 0 (rewards/potential.py); "state": sigma(s_T)
     scorer: dict[str, Any] = field(default_factory=dict)  # ScorerConfig overrides
     scorer_train: dict[str, Any] = field(default_factory=dict)  # ScorerTrainConfig overrides
 
@@ -63,6 +65,12 @@ class MaplConfig:
             raise ConfigError(f"pair_sampling must be 'matched' or 'random', got {self.pair_sampling!r}")
         if self.value_baseline not in ("auto", "none", "potential"):
             raise ConfigError(f"value_baseline must be 'auto', 'none' or 'potential', got {self.value_baseline!r}")
+        if self.reward_mode not in ("potential", "score"):
+            raise ConfigError(f"mapl.reward_mode must be 'potential' or 'score', got {self.reward_mode!r}")
+        if self.privileged_critic is None:
+            self.privileged_critic = self.reward_mode == "potential"
+        if not isinstance(self.privileged_critic, bool):
+            raise ConfigError(f"mapl.privileged_critic must be true, false or null, got {self.privileged_critic!r}")
         if self.value_baseline == "auto":
             usable = self.privileged_critic and self.reward_mode == "potential"
             self.value_baseline = "potential" if usable else "none"

@@ -39,7 +39,8 @@ experiments:
     methods: [mapl, lapp, llm-reward]
     seeds: [0, 1, 2, 3, 4]
     variants:
-      - {name: potential, methods: [mapl, lapp, llm-reward], args: [--reward-mode, potential]}
+      - {name: score, methods: [mapl], args: [--reward-mode, score]}  # MAPL's default is the potential difference
+      - {name: potential, methods: [lapp, llm-reward], args: [--reward-mode, potential]}
   lambda:
     methods: [mapl]
     terrains: [plane]

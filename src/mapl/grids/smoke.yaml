@@ -42,7 +42,8 @@ experiments:
     methods: [mapl, lapp, llm-reward]
     seeds: [0]
     variants:
-      - {name: potential, methods: [mapl, lapp, llm-reward], args: [--reward-mode, potential]}
+      - {name: score, methods: [mapl], args: [--reward-mode, score]}  # MAPL's default is the potential difference
+      - {name: potential, methods: [lapp, llm-reward], args: [--reward-mode, potential]}
   lambda:  # Fig. 8: one lambda changed at a time from the plane preset (1.5, 1, 0.1)
     methods: [mapl]
     terrains: [plane]

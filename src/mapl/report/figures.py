@@ -251,10 +251,9 @@ def velocity_error(sweep: SweepRuns, out: Path) -> list[str]:
     return used
 
 
-#: (method, variant that flips the potential difference, whether the base run uses it)
-#: (method, the variant that flips the potential difference, whether the base run uses it): every method's
-#: default is the direct score, so each variant adds the potential difference.
-POTENTIAL_PAIRS = (("mapl", "potential", False), ("lapp", "potential", False), ("llm-reward", "potential", False))
+#: (method, the variant that flips the potential difference, whether the base run uses it): MAPL's default is the
+#: potential difference, so its variant is the direct score; LAPP's and LLM Reward's variants add it.
+POTENTIAL_PAIRS = (("mapl", "score", True), ("lapp", "potential", False), ("llm-reward", "potential", False))
 
 
 def potential_difference(sweep: SweepRuns, out: Path) -> list[str]:

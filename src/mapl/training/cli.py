@@ -112,8 +112,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--reward-mode",
         choices=("potential", "score"),
         default=None,
-        help="score: r_t = f(s_t) (the default of every method: docs/mapl.md measures why); potential: the paper's "
-        "r_t = f(s_t) - f(s_{t-1})",
+        help="potential: the paper's r_t = f(s_t) - f(s_{t-1}) (MAPL's default, with a privileged critic); score: "
+        "r_t = f(s_t) (LAPP's and LLM Reward's default; docs/mapl.md measures both)",
     )
     c = p.add_argument_group("LLM Reward (--method llm-reward; every field also as --set llm_reward.KEY=VALUE)")
     c.add_argument(
