@@ -16,32 +16,16 @@ Prints one JSON object; docs/benchmarks.md quotes it.
 
 from __future__ import annotations
 
-import argparse
 import json
 from pathlib import Path
 
 import numpy as np
 import torch
-
-from mapl.methods.mapl import load_scorer
-from mapl.rewards.learned import LAMBDA_PRESETS, LearnedReward, resolve_lambdas
-from mapl.run_folder import RunFolder
-from mapl.sim.locomotion import LocomotionEnv
-from mapl.training import run_dir as rd
-from mapl.training.checkpoints import load_inference_policy
+from run_rollout import rebuild, rollout_arguments, set_threads
 
 
 def roll_out(run: Path, envs: int, steps: int, seed: int, threads: int) -> dict[str, np.ndarray]:
-    config = rd.load_config(run)
-    env_dict = dict(rd.env_config_to_dict(config.env), num_envs=envs)
-    env_dict["physics"] = dict(env_dict.get("physics", {}), num_threads=threads)
-    env_dict["domain_rand"] = dict(env_dict.get("domain_rand", {}), push_robots=False)
-    env = LocomotionEnv(rd.env_config_from_dict(env_dict), seed=seed)
-    cfg = config.mapl
-    scorer = load_scorer(RunFolder(run).scorer)
-    lambdas = resolve_lambdas(scorer.objectives, cfg.lambdas or LAMBDA_PRESETS[env.cfg.terrain])
-    reward = LearnedReward(scorer, lambdas, envs, cfg.horizon // cfg.states, mode="score")
-    policy = load_inference_policy(run, env)
+    env, reward, policy = rebuild(run, envs, seed, threads)
     obs = env.get_observations()
     critic, states, phi, fresh = [], [], [], []
     for _ in range(steps):
@@ -115,14 +99,8 @@ def analyse(data: dict[str, np.ndarray], gamma: float = 0.99) -> dict[str, float
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("run_dir", type=Path)
-    parser.add_argument("--envs", type=int, default=256)
-    parser.add_argument("--steps", type=int, default=400)
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--threads", type=int, default=1)
-    args = parser.parse_args()
-    torch.set_num_threads(args.threads)
+    args = rollout_arguments(__doc__, envs=256, steps=400).parse_args()
+    set_threads(args.threads)
     data = roll_out(args.run_dir, args.envs, args.steps, args.seed, args.threads)
     result = {"run_dir": str(args.run_dir), "envs": args.envs, "steps": args.steps, **analyse(data)}
     print(json.dumps(result, indent=2))

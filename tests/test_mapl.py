@@ -111,6 +111,26 @@ def test_a_reward_floor_run_earns_no_negative_reward_and_resumes_with_the_same_f
         assert float(list(csv.DictReader(fh))[-1]["reward_mean"]) >= 0  # the floor is set again on resume
 
 
+def test_a_fall_quantile_run_sets_the_fall_potential_from_its_buffer_and_again_on_resume(tmp_path, monkeypatch):
+    from mapl.rewards.learned import LearnedReward
+
+    levels = []
+    original = LearnedReward.set_fall_potential
+
+    def record(self, states, quantile):
+        original(self, states, quantile)
+        levels.append((len(states), self.fall_potential))
+
+    monkeypatch.setattr(LearnedReward, "set_fall_potential", record)
+    run = tmp_path / "fall"
+    assert main(["train", "--iterations", "2", "--out", str(run), *TINY, "--set", "mapl.fall_quantile=0.1"]) == 0
+    assert levels and all(n > 0 and level < 0 for n, level in levels)  # below the buffer's mean sigma (0)
+    assert "fall_quantile: 0.1" in (run / "config.yaml").read_text()
+    count = len(levels)
+    assert main(["train", "--resume", "--iterations", "1", "--out", str(run), "--no-progress"]) == 0
+    assert len(levels) > count and levels[-1][1] < 0
+
+
 def test_raw_heads_an_offset_and_a_blended_swap_reach_the_reward_ppo_sees(tmp_path):
     run = tmp_path / "variants"
     flags = [*TINY, "--reward-mode", "potential", "--set", "mapl.reward_offset=10", "--set", "mapl.swap_blend=1",

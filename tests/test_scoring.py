@@ -150,15 +150,21 @@ def test_potential_difference_telescopes_and_is_zero_across_resets():
     np.testing.assert_allclose(r, score_mode.last_sigma)  # the ablation: sigma(s_t) itself
 
 
-def test_a_fall_can_end_in_potential_zero_and_a_time_out_keeps_its_own():
-    rng = np.random.default_rng(2)
-    model = PreferenceScorer(ScorerConfig(**SMALL)).eval()
-    lambdas = np.array([1.5, 1.0, 0.1], np.float32)
+def fall_and_time_out_records(rng) -> list[dict]:
+    """Three steps of two envs: env 0 falls on step 3, env 1 times out there."""
     records = [fake_record(2, np.array([t, t]), rng) for t in (1, 2, 3)]
     for r in records:
         r["done"][:], r["time_out"][:] = 0, 0
     records[-1]["done"][:] = 1
-    records[-1]["time_out"][:] = [0, 1]  # env 0 falls on step 3, env 1 times out
+    records[-1]["time_out"][:] = [0, 1]
+    return records
+
+
+def test_a_fall_can_end_in_potential_zero_and_a_time_out_keeps_its_own():
+    rng = np.random.default_rng(2)
+    model = PreferenceScorer(ScorerConfig(**SMALL)).eval()
+    lambdas = np.array([1.5, 1.0, 0.1], np.float32)
+    records = fall_and_time_out_records(rng)
     got, sigmas = {}, {}
     for terminal in ("state", "zero"):
         reward = LearnedReward(model, lambdas, num_envs=2, interval=3, terminal_potential=terminal)
@@ -189,6 +195,31 @@ def test_a_reward_floor_makes_all_but_the_lowest_states_earn_more_than_a_fall():
     for bad in (1.0, -0.1, "low", True):
         with pytest.raises(ConfigError, match="reward_floor"):
             mapl_config_from_dict({"reward_floor": bad})
+
+
+def test_a_fall_quantile_makes_a_fall_end_in_a_low_potential_instead_of_zero():
+    rng = np.random.default_rng(4)
+    model = PreferenceScorer(ScorerConfig(**SMALL)).eval()
+    reference = torch.randn(4000, STATE_DIM) * 2
+    model.normalise_heads(reference)
+    lambdas = np.array([1.5, 1.0, 0.1], np.float32)
+    records = fall_and_time_out_records(rng)
+    got = {}
+    for quantile in (None, 0.05):
+        reward = LearnedReward(model, lambdas, num_envs=2, interval=3, terminal_potential="zero")
+        reward.set_fall_potential(reference.numpy(), quantile)
+        got[quantile] = np.array([reward(FakeEnv({k: v.copy() for k, v in r.items()})) for r in records])
+    sigmas = reward.potential(reference.numpy())
+    assert abs((sigmas < reward.fall_potential).mean() - 0.05) < 0.01 and reward.fall_potential < -1.0
+    np.testing.assert_allclose(got[0.05][:2], got[None][:2])  # nothing changes but the fall
+    np.testing.assert_allclose(got[0.05][2, 0], got[None][2, 0] + reward.fall_potential, rtol=1e-5)
+    np.testing.assert_allclose(got[0.05][2, 1], got[None][2, 1])  # a time-out is not a fall
+    for bad in (1.0, -0.1, "low", True):
+        with pytest.raises(ConfigError, match="fall_quantile"):
+            mapl_config_from_dict({"fall_quantile": bad})
+    with pytest.raises(ConfigError, match="fall_quantile needs"):
+        mapl_config_from_dict({"fall_quantile": 0.05, "reward_mode": "score"})
+    assert mapl_config_from_dict({"fall_quantile": 0.05}).fall_quantile == 0.05
 
 
 def test_raw_heads_and_an_offset_change_the_score_reward_by_their_constants():

@@ -57,6 +57,9 @@ class MaplConfig:
     # the privileged critic, "none" otherwise
     value_baseline: str = "auto"
     terminal_potential: str = "zero"  # a fall ends in potential 0 (rewards/potential.py); "state": sigma(s_T)
+    # None, or a quantile q in [0, 1): with terminal_potential "zero", a fall ends in sigma's q-quantile over the
+    # buffer's states instead of 0, so that falling costs (rewards/learned.py, LearnedReward.set_fall_potential)
+    fall_quantile: float | None = None
     scorer: dict[str, Any] = field(default_factory=dict)  # ScorerConfig overrides
     scorer_train: dict[str, Any] = field(default_factory=dict)  # ScorerTrainConfig overrides
 
@@ -78,11 +81,13 @@ class MaplConfig:
             raise ConfigError("mapl.value_baseline=potential needs mapl.privileged_critic=true, reward_mode potential")
         if self.terminal_potential not in ("state", "zero"):
             raise ConfigError(f"terminal_potential must be 'state' or 'zero', got {self.terminal_potential!r}")
-        if self.reward_floor is not None and not (
-            isinstance(self.reward_floor, int | float) and not isinstance(self.reward_floor, bool)
-            and 0.0 <= self.reward_floor < 1.0
-        ):  # fmt: skip
+        if self.reward_floor is not None and not (_is_number(self.reward_floor) and 0.0 <= self.reward_floor < 1.0):
             raise ConfigError(f"mapl.reward_floor must be null or a quantile in [0, 1), got {self.reward_floor!r}")
+        if self.fall_quantile is not None:
+            if not (_is_number(self.fall_quantile) and 0.0 <= self.fall_quantile < 1.0):
+                raise ConfigError(f"mapl.fall_quantile must be null or a quantile in [0, 1), got {self.fall_quantile}")
+            if self.reward_mode != "potential" or self.terminal_potential != "zero":
+                raise ConfigError("mapl.fall_quantile needs reward_mode potential and terminal_potential zero")
         if int(self.swap_blend) < 0:
             raise ConfigError(f"mapl.swap_blend must be >= 0 iterations, got {self.swap_blend!r}")
         if any(int(n) < 1 for n in self.early_updates):
@@ -102,6 +107,10 @@ class MaplConfig:
         # the loop sets the scorer's input width and heads and the round's seed; the rest are typed overrides
         self.scorer = _typed_overrides(ScorerConfig, self.scorer, "mapl.scorer", ("input_dim", "objectives"))
         self.scorer_train = _typed_overrides(ScorerTrainConfig, self.scorer_train, "mapl.scorer_train", ("seed",))
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool)
 
 
 def _typed_overrides(cls: type, overrides: dict[str, Any], section: str, set_by_loop: tuple[str, ...]) -> dict:

@@ -86,6 +86,8 @@ class LearnedReward:
         self.last_states = np.zeros((num_envs, self.features.out.shape[1]), dtype=np.float32)
         #: None, or a level subtracted from sigma, which is then at least 0 (``set_floor``)
         self.floor: float | None = None
+        #: the potential a fall ends in with ``terminal_potential="zero"`` (``set_fall_potential``)
+        self.fall_potential = 0.0
         #: during a blended swap: the scorer being replaced, and the steps and total of the blend
         self.previous: PreferenceScorer | None = None
         self.blend_left = 0
@@ -112,12 +114,22 @@ class LearnedReward:
         Heads are z-scored over the buffer, so about half of the states the policy visits score below 0; a fall,
         after which nothing more is earned, then beats staying up in any of them. With the floor every state but
         the lowest ``quantile`` of them earns more than a fall. None: sigma as it is."""
+        self.floor = None if quantile is None else self._sigma_quantile(states, quantile)
+
+    def set_fall_potential(self, states: np.ndarray, quantile: float | None) -> None:
+        """With ``terminal_potential="zero"``, let a fall end in sigma's ``quantile`` over reference states (N, D)
+        instead of 0. Heads are z-scored over the buffer, yet the policy's own states score below its mean
+        (docs/benchmarks.md, "What a fall is worth"), so a fall to 0 pays; at a low quantile it costs. None: 0."""
         if quantile is None:
-            self.floor = None
+            self.fall_potential = 0.0
             return
+        level = self._sigma_quantile(states, quantile)
+        self.fall_potential = level if self.floor is None else max(level - self.floor, 0.0)
+
+    def _sigma_quantile(self, states: np.ndarray, quantile: float) -> float:
         with torch.inference_mode():
             heads = self.heads(torch.from_numpy(states))
-            self.floor = float(torch.quantile((heads @ self.lambdas).double(), quantile))
+            return float(torch.quantile((heads @ self.lambdas).double(), quantile))
 
     def potential(self, states: np.ndarray) -> np.ndarray:
         """sigma(s) (N,) and the normalised per-head scores (N, K) for state vectors (N, D)."""
@@ -146,7 +158,7 @@ class LearnedReward:
             absorbing = None
             if self.terminal_potential == "zero":
                 absorbing = np.asarray(record["done"], bool) & ~time_out
-            reward = self.difference(sigma, record["episode_step"], absorbing, time_out)
+            reward = self.difference(sigma, record["episode_step"], absorbing, time_out, self.fall_potential)
         return (reward + self.offset) * self.scale
 
     def critic_inputs(self, dones: np.ndarray) -> np.ndarray:

@@ -40,17 +40,18 @@ class PotentialDifference:
         episode_step: np.ndarray,
         absorbing: np.ndarray | None = None,
         time_out: np.ndarray | None = None,
+        absorbing_potential: float = 0.0,
     ) -> np.ndarray:
         """``absorbing``: envs whose episode ended here in a terminal (not timed-out) state, whose potential is
-        taken as 0, the boundary condition under which potential-based shaping leaves the optimal policy alone
-        (Ng et al. 1999); otherwise a fall would earn phi(s_T) as if the robot stayed in s_T forever.
-        ``time_out``: envs whose episode was cut here (used by ``boundary="critic"``)."""
+        taken as ``absorbing_potential`` (0: the boundary condition under which potential-based shaping leaves
+        the optimal policy alone, Ng et al. 1999); otherwise a fall would earn phi(s_T) as if the robot stayed
+        in s_T forever. ``time_out``: envs whose episode was cut here (used by ``boundary="critic"``)."""
         fresh = episode_step == 1
         if self.boundary == "critic":
             self.prev[fresh] = 0.0
         reward = phi - self.prev
         if absorbing is not None:
-            reward[absorbing] = -self.prev[absorbing]
+            reward[absorbing] = absorbing_potential - self.prev[absorbing]
         if self.boundary == "paper":
             reward[fresh] = 0.0
             if self._restart:

@@ -93,8 +93,9 @@ def check_checkpoint(path: str | Path) -> Path:
     return ckpt
 
 
-def load_inference_policy(path: str | Path, env: Any) -> Callable[[TensorDict], torch.Tensor]:
-    """The deterministic policy of a run folder or checkpoint, for ``env`` (which fixes the obs shapes)."""
+def load_inference_policy(path: str | Path, env: Any, stochastic: bool = False) -> Callable[[TensorDict], torch.Tensor]:
+    """The deterministic policy of a run folder or checkpoint, for ``env`` (which fixes the obs shapes);
+    ``stochastic``: actions sampled as in training, with the actor's exploration noise."""
     from rsl_rl.runners import OnPolicyRunner
 
     ckpt, run = resolve_checkpoint(path)
@@ -107,9 +108,10 @@ def load_inference_policy(path: str | Path, env: Any) -> Callable[[TensorDict], 
         runner = OnPolicyRunner(env, copy.deepcopy(train_cfg), log_dir=None, device=str(env.device))
     load_into_runner(runner, ckpt, actor_only=True)
     policy = runner.get_inference_policy(device=str(env.device))
+    actor = runner.alg.actor
 
     def act(obs: TensorDict) -> torch.Tensor:
         with torch.inference_mode():
-            return policy(obs)
+            return actor(obs, stochastic_output=True) if stochastic else policy(obs)
 
     return act

@@ -1,0 +1,49 @@
+"""A MAPL run's env, learned reward and policy, rebuilt for an offline rollout (the benchmarks that study it).
+
+The env is the run's own (terrain, curriculum, commands) with pushes off and ``threads`` physics threads; the
+reward is the run's last scorer with its lambdas, in score mode, so ``reward(env)`` is sigma of each state.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from mapl.methods.mapl import load_scorer
+from mapl.rewards.learned import LAMBDA_PRESETS, LearnedReward, resolve_lambdas
+from mapl.run_folder import RunFolder
+from mapl.sim.locomotion import LocomotionEnv
+from mapl.training import run_dir as rd
+from mapl.training.checkpoints import load_inference_policy
+
+
+def rebuild(run: Path, envs: int, seed: int, threads: int, stochastic: bool = False) -> tuple[Any, Any, Any]:
+    """(env, reward, policy) of ``run`` for ``envs`` robots."""
+    config = rd.load_config(run)
+    env_dict = dict(rd.env_config_to_dict(config.env), num_envs=envs)
+    env_dict["physics"] = dict(env_dict.get("physics", {}), num_threads=threads)
+    env_dict["domain_rand"] = dict(env_dict.get("domain_rand", {}), push_robots=False)
+    env = LocomotionEnv(rd.env_config_from_dict(env_dict), seed=seed)
+    cfg = config.mapl
+    scorer = load_scorer(RunFolder(run).scorer)
+    lambdas = resolve_lambdas(scorer.objectives, cfg.lambdas or LAMBDA_PRESETS[env.cfg.terrain])
+    reward = LearnedReward(scorer, lambdas, envs, cfg.horizon // cfg.states, mode="score")
+    return env, reward, load_inference_policy(run, env, stochastic=stochastic)
+
+
+def rollout_arguments(description: str, envs: int, steps: int) -> argparse.ArgumentParser:
+    """The command line both rollout benchmarks share: RUN_DIR, --envs, --steps, --seed, --threads."""
+    parser = argparse.ArgumentParser(description=description, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("run_dir", type=Path)
+    parser.add_argument("--envs", type=int, default=envs)
+    parser.add_argument("--steps", type=int, default=steps)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--threads", type=int, default=1)
+    return parser
+
+
+def set_threads(threads: int) -> None:
+    torch.set_num_threads(threads)
