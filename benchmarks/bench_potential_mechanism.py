@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from run_rollout import rebuild, rollout_arguments, set_threads
+from run_rollout import rebuild, rollout_arguments
 
 
 def roll_out(run: Path, envs: int, steps: int, seed: int, threads: int) -> dict[str, np.ndarray]:
@@ -100,7 +100,6 @@ def analyse(data: dict[str, np.ndarray], gamma: float = 0.99) -> dict[str, float
 
 def main() -> None:
     args = rollout_arguments(__doc__, envs=256, steps=400).parse_args()
-    set_threads(args.threads)
     data = roll_out(args.run_dir, args.envs, args.steps, args.seed, args.threads)
     result = {"run_dir": str(args.run_dir), "envs": args.envs, "steps": args.steps, **analyse(data)}
     print(json.dumps(result, indent=2))

@@ -18,7 +18,7 @@ import json
 from pathlib import Path
 
 import numpy as np
-from run_rollout import rebuild, rollout_arguments, set_threads
+from run_rollout import rebuild, rollout_arguments
 
 
 def roll_out(run: Path, envs: int, steps: int, seed: int, threads: int, stochastic: bool) -> dict[str, np.ndarray]:
@@ -60,7 +60,6 @@ def main() -> None:
     parser = rollout_arguments(__doc__, envs=128, steps=500)
     parser.add_argument("--deterministic", action="store_true", help="the actor's mean action, as in mapl eval")
     args = parser.parse_args()
-    set_threads(args.threads)
     data = roll_out(args.run_dir, args.envs, args.steps, args.seed, args.threads, not args.deterministic)
     head = {"run_dir": str(args.run_dir), "envs": args.envs, "steps": args.steps, "deterministic": args.deterministic}
     print(json.dumps({**head, **analyse(data)}, indent=2))

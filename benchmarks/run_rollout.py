@@ -21,7 +21,8 @@ from mapl.training.checkpoints import load_inference_policy
 
 
 def rebuild(run: Path, envs: int, seed: int, threads: int, stochastic: bool = False) -> tuple[Any, Any, Any]:
-    """(env, reward, policy) of ``run`` for ``envs`` robots."""
+    """(env, reward, policy) of ``run`` for ``envs`` robots; torch and the physics on ``threads`` threads."""
+    torch.set_num_threads(threads)
     config = rd.load_config(run)
     env_dict = dict(rd.env_config_to_dict(config.env), num_envs=envs)
     env_dict["physics"] = dict(env_dict.get("physics", {}), num_threads=threads)
@@ -43,7 +44,3 @@ def rollout_arguments(description: str, envs: int, steps: int) -> argparse.Argum
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=1)
     return parser
-
-
-def set_threads(threads: int) -> None:
-    torch.set_num_threads(threads)

@@ -118,8 +118,9 @@ class LearnedReward:
 
     def set_fall_potential(self, states: np.ndarray, quantile: float | None) -> None:
         """With ``terminal_potential="zero"``, let a fall end in sigma's ``quantile`` over reference states (N, D)
-        instead of 0. Heads are z-scored over the buffer, yet the policy's own states score below its mean
-        (docs/benchmarks.md, "What a fall is worth"), so a fall to 0 pays; at a low quantile it costs. None: 0."""
+        instead of 0. Heads are z-scored over the buffer, so 0 is an average state, and the states just before a
+        fall score far below it (docs/benchmarks.md, "What a fall is worth"): a fall to 0 pays; at a low quantile
+        it costs. None: 0."""
         if quantile is None:
             self.fall_potential = 0.0
             return
