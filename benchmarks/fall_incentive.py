@@ -18,30 +18,25 @@ import json
 from pathlib import Path
 
 import numpy as np
-from run_rollout import rebuild, rollout_arguments
+from run_rollout import fell, rebuild, roll_out, rollout_arguments
 
 
-def roll_out(run: Path, envs: int, steps: int, seed: int, threads: int, stochastic: bool) -> dict[str, np.ndarray]:
+def record_sigma(run: Path, envs: int, steps: int, seed: int, threads: int, stochastic: bool) -> dict[str, np.ndarray]:
     """Per step (T, N): sigma of the state reached, whether the robot fell there, whether it timed out."""
     env, reward, policy = rebuild(run, envs, seed, threads, stochastic)
-    obs = env.get_observations()
-    sigma, fell, time_out = [], [], []
-    for _ in range(steps):
-        obs, _, _, _ = env.step(policy(obs))
-        sigma.append(reward(env).copy())  # the record is written before any reset: sigma of s_t itself
-        done = np.asarray(env.state_record["done"], bool)
-        out = np.asarray(env.state_record["time_out"], bool)
-        fell.append(done & ~out)
-        time_out.append(out)
-    return {"sigma": np.stack(sigma), "fell": np.stack(fell), "time_out": np.stack(time_out), "dt": env.dt}
+
+    def read(env) -> dict[str, np.ndarray]:  # the record is written before any reset: sigma of s_t itself
+        return {"sigma": reward(env), "fell": fell(env.state_record), "time_out": env.state_record["time_out"]}
+
+    return {**roll_out(env, policy, steps, read), "dt": env.dt}
 
 
 def analyse(data: dict[str, np.ndarray]) -> dict[str, float]:
-    sigma, fell = data["sigma"], data["fell"]
-    up = ~fell & ~data["time_out"]
-    before = np.zeros_like(fell)
-    before[:-1] = fell[1:]  # the state one step before a fall: the fall step's reward is 0 - sigma there
-    falls = int(fell.sum())
+    sigma, fallen = data["sigma"], data["fell"]
+    up = ~fallen & ~data["time_out"].astype(bool)
+    before = np.zeros_like(fallen)
+    before[:-1] = fallen[1:]  # the state one step before a fall: the fall step's reward is 0 - sigma there
+    falls = int(fallen.sum())
     out = {
         "falls": falls,
         "falls_per_robot_min": falls / (sigma.size * float(data["dt"]) / 60.0),
@@ -52,7 +47,7 @@ def analyse(data: dict[str, np.ndarray]) -> dict[str, float]:
     if falls:
         out["sigma_before_fall_mean"] = float(sigma[before].mean())
         out["share_of_falls_paid_positive"] = float((sigma[before] < 0).mean())
-        out["sigma_at_fall_mean"] = float(sigma[fell].mean())
+        out["sigma_at_fall_mean"] = float(sigma[fallen].mean())
     return out
 
 
@@ -60,7 +55,7 @@ def main() -> None:
     parser = rollout_arguments(__doc__, envs=128, steps=500)
     parser.add_argument("--deterministic", action="store_true", help="the actor's mean action, as in mapl eval")
     args = parser.parse_args()
-    data = roll_out(args.run_dir, args.envs, args.steps, args.seed, args.threads, not args.deterministic)
+    data = record_sigma(args.run_dir, args.envs, args.steps, args.seed, args.threads, not args.deterministic)
     head = {"run_dir": str(args.run_dir), "envs": args.envs, "steps": args.steps, "deterministic": args.deterministic}
     print(json.dumps({**head, **analyse(data)}, indent=2))
 
