@@ -4,8 +4,10 @@
 
 Per round (from the run's label store), over the labelled trajectories: the mean forward-velocity error
 |cmd_x - v_x|, the share commanded at least 0.3 m/s forward or back and, of those, the share that follow the
-command (v_x in its direction at half its size or more), and the share cut by a termination. A velocity head
-can only learn "walk at the command" from rounds that hold trajectories that do.
+command (v_x in its direction at half its size or more), the share commanded 0.8 m/s or more forward (a tenth
+under uniform commands; a policy that falls at once under them leaves few: benchmarks/falls_by_command.py), and
+the share cut by a termination. A velocity head can only learn "walk at the command" from rounds that hold
+trajectories that do.
 """
 
 from __future__ import annotations
@@ -32,6 +34,7 @@ def round_rows(run: Path) -> list[dict[str, float]]:
             follows = vx[moving] * np.sign(cmd[moving]) >= 0.5 * np.abs(cmd[moving])
             rows.append({"round": rnd, "trajectories": len(ids), "error": float(np.abs(cmd - vx).mean()),
                          "commanded": float(moving.mean()), "follows": float(follows.mean()) if moving.any() else 0.0,
+                         "fast_forward": float((cmd >= 0.8).mean()),
                          "terminal": float(np.mean(ended))})  # fmt: skip
     return rows
 
@@ -42,10 +45,10 @@ def main() -> None:
     args = parser.parse_args()
     for run in args.runs:
         print(run)
-        print("  round  trajectories  vx error  commanded  follow it  terminal")
+        print("  round  trajectories  vx error  commanded  follow it  >= 0.8 fwd  terminal")
         for r in round_rows(run):
             print(f"  {r['round']:5d}  {r['trajectories']:12d}  {r['error']:8.2f}  {r['commanded']:9.0%}  "
-                  f"{r['follows']:9.0%}  {r['terminal']:8.0%}")  # fmt: skip
+                  f"{r['follows']:9.0%}  {r['fast_forward']:10.0%}  {r['terminal']:8.0%}")  # fmt: skip
 
 
 if __name__ == "__main__":
