@@ -78,14 +78,20 @@ def test_an_older_run_gets_the_settings_it_ran_with(tmp_path):
     assert old.mapl.early_updates == []
 
 
-def test_mapl_ships_the_fixed_potential_difference_and_the_score_keeps_its_plain_critic(tmp_path):
+def test_mapl_ships_the_fixed_potential_difference_costly_falls_off_the_plane_and_a_plain_score_critic(tmp_path):
     mapl = resolve(tmp_path, method="mapl", num_envs=4).mapl
     assert (mapl.reward_mode, mapl.privileged_critic, mapl.value_baseline) == ("potential", True, "potential")
     assert mapl.terminal_potential == "zero" and mapl.early_updates == [10, 25]
-    score = resolve(tmp_path, method="mapl", num_envs=4, method_flags={"reward_mode": "score"}).mapl
-    assert (score.privileged_critic, score.value_baseline) == (False, "none")
-    lapp = resolve(tmp_path, method="lapp", num_envs=4).mapl
+    assert mapl.fall_quantile is None  # on the plane a fall ends in 0 (the 5% quantile slowed learning there)
+    for terrain in ("waves", "stairs", "obstacles"):  # off it a fall ends low, so that it costs
+        assert resolve(tmp_path, method="mapl", num_envs=4, terrain=terrain).mapl.fall_quantile == 0.05
+    given = resolve(tmp_path, method="mapl", num_envs=4, sets=["mapl.fall_quantile=0.2"]).mapl
+    assert given.fall_quantile == 0.2
+    score = resolve(tmp_path, method="mapl", num_envs=4, terrain="waves", method_flags={"reward_mode": "score"}).mapl
+    assert (score.privileged_critic, score.value_baseline, score.fall_quantile) == (False, "none", None)
+    lapp = resolve(tmp_path, method="lapp", num_envs=4, terrain="waves").mapl
     assert (lapp.reward_mode, lapp.privileged_critic, lapp.value_baseline) == ("score", False, "none")
+    assert lapp.fall_quantile is None
     with pytest.raises(ConfigError, match="reward_mode"):
         resolve(tmp_path, method="mapl", num_envs=4, method_flags={"reward_mode": "difference"})
 

@@ -219,7 +219,9 @@ def test_a_fall_quantile_makes_a_fall_end_in_a_low_potential_instead_of_zero():
             mapl_config_from_dict({"fall_quantile": bad})
     with pytest.raises(ConfigError, match="fall_quantile needs"):
         mapl_config_from_dict({"fall_quantile": 0.05, "reward_mode": "score"})
-    assert mapl_config_from_dict({"fall_quantile": 0.05}).fall_quantile == 0.05
+    assert mapl_config_from_dict({"fall_quantile": 0.1}).fall_quantile == 0.1
+    assert mapl_config_from_dict({"fall_quantile": None}).fall_quantile is None
+    assert mapl_config_from_dict({"terminal_potential": "state"}).fall_quantile is None  # auto: no fall potential
 
 
 def test_raw_heads_and_an_offset_change_the_score_reward_by_their_constants():

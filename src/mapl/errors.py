@@ -15,14 +15,17 @@ class ConfigError(MaplError):
 
 
 def config_from_dict(cls, data, section: str):
-    """``cls(**data)`` for a config dataclass, with one clear error naming an unknown key or a wrong type."""
+    """``cls(**data)`` for a config dataclass, with one clear error naming an unknown key or a wrong type.
+
+    A field whose metadata holds ``checked_by_class`` takes values of several types and is checked by ``cls``."""
     data = dict(data or {})
     fields = {f.name: f for f in dataclasses.fields(cls)}
     unknown = set(data) - set(fields)
     if unknown:
         raise ConfigError(f"unknown {section} config keys {sorted(unknown)}; valid: {sorted(fields)}")
     for name, value in data.items():
-        data[name] = typed_value(f"{section}.{name}", _default(fields[name]), value)
+        if not fields[name].metadata.get("checked_by_class"):
+            data[name] = typed_value(f"{section}.{name}", _default(fields[name]), value)
     return cls(**data)
 
 

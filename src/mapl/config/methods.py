@@ -13,6 +13,15 @@ from typing import Any
 from mapl.errors import ConfigError, config_from_dict
 from mapl.trajectories.recorder import DEFAULT_HORIZON, DEFAULT_STATES
 
+#: Where a fall ends by default off the plane: sigma's 5% quantile over the buffer (docs/benchmarks.md, "What a
+#: fall is worth"); on the plane it slowed learning more than it helped (section 2e there), so a fall ends in 0.
+AUTO_FALL_QUANTILE = 0.05
+
+
+def fall_quantile_for(terrain: str) -> str | None:
+    """What ``fall_quantile: auto`` means on ``terrain`` before the reward mode is known: off on the plane."""
+    return None if terrain == "plane" else "auto"
+
 
 @dataclass
 class MaplConfig:
@@ -57,9 +66,11 @@ class MaplConfig:
     # the privileged critic, "none" otherwise
     value_baseline: str = "auto"
     terminal_potential: str = "zero"  # a fall ends in potential 0 (rewards/potential.py); "state": sigma(s_T)
-    # None, or a quantile q in [0, 1): with terminal_potential "zero", a fall ends in sigma's q-quantile over the
-    # buffer's states instead of 0, so that falling costs (rewards/learned.py, LearnedReward.set_fall_potential)
-    fall_quantile: float | None = None
+    # a quantile q in [0, 1): with terminal_potential "zero", a fall ends in sigma's q-quantile over the buffer's
+    # states instead of 0, so that falling costs (rewards/learned.py, LearnedReward.set_fall_potential); None: in 0;
+    # "auto": AUTO_FALL_QUANTILE off the plane where a fall ends in a potential (potential reward, terminal zero)
+    fall_quantile: float | str | None = field(default="auto", metadata={"checked_by_class": True})
+    fall_quantile_from: int = 0  # PPO iterations during which a fall still ends in 0 (from the next swap: the quantile)
     scorer: dict[str, Any] = field(default_factory=dict)  # ScorerConfig overrides
     scorer_train: dict[str, Any] = field(default_factory=dict)  # ScorerTrainConfig overrides
 
@@ -83,11 +94,17 @@ class MaplConfig:
             raise ConfigError(f"terminal_potential must be 'state' or 'zero', got {self.terminal_potential!r}")
         if self.reward_floor is not None and not (_is_number(self.reward_floor) and 0.0 <= self.reward_floor < 1.0):
             raise ConfigError(f"mapl.reward_floor must be null or a quantile in [0, 1), got {self.reward_floor!r}")
+        if self.fall_quantile == "auto":
+            ends_in_potential = self.reward_mode == "potential" and self.terminal_potential == "zero"
+            self.fall_quantile = AUTO_FALL_QUANTILE if ends_in_potential else None
         if self.fall_quantile is not None:
             if not (_is_number(self.fall_quantile) and 0.0 <= self.fall_quantile < 1.0):
-                raise ConfigError(f"mapl.fall_quantile must be null or a quantile in [0, 1), got {self.fall_quantile}")
+                got = self.fall_quantile
+                raise ConfigError(f"mapl.fall_quantile must be null, auto or a quantile in [0, 1), got {got!r}")
             if self.reward_mode != "potential" or self.terminal_potential != "zero":
                 raise ConfigError("mapl.fall_quantile needs reward_mode potential and terminal_potential zero")
+        if int(self.fall_quantile_from) < 0:
+            raise ConfigError(f"mapl.fall_quantile_from must be >= 0 iterations, got {self.fall_quantile_from!r}")
         if int(self.swap_blend) < 0:
             raise ConfigError(f"mapl.swap_blend must be >= 0 iterations, got {self.swap_blend!r}")
         if any(int(n) < 1 for n in self.early_updates):
@@ -136,6 +153,7 @@ def run_size_defaults(num_envs: int) -> dict[str, int]:
 #: What a run folder written before these settings existed ran with (its config.yaml lacks them).
 LEGACY_SETTINGS: dict[str, Any] = {
     "privileged_critic": False, "value_baseline": "none", "terminal_potential": "state", "early_updates": [],
+    "fall_quantile": None,
 }  # fmt: skip
 
 

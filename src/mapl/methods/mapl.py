@@ -280,11 +280,11 @@ class MaplLoop:
                 self.env.critic_inputs = self.reward.critic_inputs
         else:
             self.reward.swap_scorer(self.scorer, self.cfg.swap_blend * self.trainer.steps_per_iter)
-        quantiles = (self.cfg.reward_floor, self.cfg.fall_quantile)
-        if any(q is not None for q in quantiles) and len(self.buffer):  # the buffer the scorer was normalised on
-            states = stack_features(self.buffer.all().features).reshape(-1, STATE_DIM)
+        fall = self.cfg.fall_quantile if self.trainer.next_iteration >= self.cfg.fall_quantile_from else None
+        if (self.cfg.reward_floor is not None or self.cfg.fall_quantile is not None) and len(self.buffer):
+            states = stack_features(self.buffer.all().features).reshape(-1, STATE_DIM)  # the scorer's normalisation
             self.reward.set_floor(states, self.cfg.reward_floor)
-            self.reward.set_fall_potential(states, self.cfg.fall_quantile)
+            self.reward.set_fall_potential(states, fall)
 
     # ------------------------------------------------------------------------------------- persistence
     def _save_state(self) -> None:
