@@ -172,6 +172,7 @@ mapl:
   privileged_critic: true
   value_baseline: potential
   terminal_potential: zero
+  fall_quantile: 0.05
   scorer:
     embed_dim: 128
     ff_dim: 256
