@@ -23,7 +23,7 @@ BINS = np.linspace(-1.0, 1.0, 11)
 
 def record_commands(run: Path, envs: int, steps: int, seed: int, threads: int, stochastic: bool) -> dict:
     """Per step (T, N): commanded v_x, v_x, and whether the robot fell there."""
-    env, _, policy = rebuild(run, envs, seed, threads, stochastic)
+    env, _, policy = rebuild(run, envs, seed, threads, stochastic, needs_scorer=False)
 
     def read(env) -> dict[str, np.ndarray]:
         record = env.state_record

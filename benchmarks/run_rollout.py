@@ -23,8 +23,11 @@ from mapl.training import run_dir as rd
 from mapl.training.checkpoints import load_inference_policy
 
 
-def rebuild(run: Path, envs: int, seed: int, threads: int, stochastic: bool = False) -> tuple[Any, Any, Any]:
-    """(env, reward or None, policy) of ``run`` for ``envs`` robots; torch and the physics on ``threads`` threads."""
+def rebuild(
+    run: Path, envs: int, seed: int, threads: int, stochastic: bool = False, needs_scorer: bool = True
+) -> tuple[Any, Any, Any]:
+    """(env, reward, policy) of ``run`` for ``envs`` robots; torch and the physics on ``threads`` threads. The
+    reward is None for a run without a scorer unless ``needs_scorer``, which refuses such a run."""
     torch.set_num_threads(threads)
     config = rd.load_config(run)
     env_dict = dict(rd.env_config_to_dict(config.env), num_envs=envs)
@@ -33,6 +36,8 @@ def rebuild(run: Path, envs: int, seed: int, threads: int, stochastic: bool = Fa
     env = LocomotionEnv(rd.env_config_from_dict(env_dict), seed=seed)
     policy = load_inference_policy(run, env, stochastic=stochastic)
     if not RunFolder(run).scorer.exists():
+        if needs_scorer:
+            raise SystemExit(f"{run} has no scorer: this benchmark needs a MAPL or LAPP run")
         return env, None, policy
     cfg = config.mapl
     scorer = load_scorer(RunFolder(run).scorer)

@@ -70,8 +70,10 @@ def main() -> None:
     parser = rollout_arguments(__doc__, envs=64, steps=300)
     parser.add_argument("--other", type=Path, required=True, help="run folder of the policy to compare with")
     parser.add_argument("--commands", default="0.6,0.8,1.0", help="forward commands in m/s, comma-separated")
-    parser.add_argument("--settle", type=int, default=50, help="steps left out after each reset")
+    parser.add_argument("--settle", type=int, default=50, help="steps left out at the start of each rollout")
     args = parser.parse_args()
+    if not 0 <= args.settle < args.steps:
+        parser.error("--settle must be at least 0 and below --steps")
     env, reward, own = rebuild(args.run_dir, args.envs, args.seed, args.threads)
     other = load_inference_policy(args.other, env)
     rows, speeds = [], np.round(np.arange(0.0, 1.21, 0.1), 2)

@@ -76,6 +76,9 @@ def test_an_older_run_gets_the_settings_it_ran_with(tmp_path):
     old = RunConfig.from_dict(data)
     assert old.mapl.privileged_critic is False and old.mapl.terminal_potential == "state"
     assert old.mapl.early_updates == []
+    waves = resolve(tmp_path, method="mapl", terrain="waves", num_envs=4).to_dict()
+    del waves["mapl"]["fall_quantile"]  # a folder from before the setting, its other settings today's
+    assert RunConfig.from_dict(waves).mapl.fall_quantile is None
 
 
 def test_mapl_ships_the_fixed_potential_difference_costly_falls_off_the_plane_and_a_plain_score_critic(tmp_path):
@@ -87,6 +90,11 @@ def test_mapl_ships_the_fixed_potential_difference_costly_falls_off_the_plane_an
         assert resolve(tmp_path, method="mapl", num_envs=4, terrain=terrain).mapl.fall_quantile == 0.05
     given = resolve(tmp_path, method="mapl", num_envs=4, sets=["mapl.fall_quantile=0.2"]).mapl
     assert given.fall_quantile == 0.2
+    for terrain, expected in (("plane", None), ("waves", 0.05)):
+        auto = resolve(tmp_path, method="mapl", num_envs=4, terrain=terrain, sets=["mapl.fall_quantile=auto"]).mapl
+        assert auto.fall_quantile == expected
+    off = resolve(tmp_path, method="mapl", num_envs=4, terrain="waves", sets=["mapl.fall_quantile=null"]).mapl
+    assert off.fall_quantile is None
     score = resolve(tmp_path, method="mapl", num_envs=4, terrain="waves", method_flags={"reward_mode": "score"}).mapl
     assert (score.privileged_critic, score.value_baseline, score.fall_quantile) == (False, "none", None)
     lapp = resolve(tmp_path, method="lapp", num_envs=4, terrain="waves").mapl

@@ -133,6 +133,12 @@ def test_a_fall_quantile_run_sets_the_fall_potential_from_its_buffer_and_again_o
     later = [*TINY, "--set", "mapl.fall_quantile=0.1", "--set", "mapl.fall_quantile_from=2"]
     assert main(["train", "--iterations", "3", "--out", str(tmp_path / "later"), *later]) == 0
     assert [level < 0 for _, level in levels] == [False, True]  # 0 at the first install, the quantile after 2
+    levels.clear()
+    resumed = tmp_path / "resumed"
+    later = [*TINY, "--set", "mapl.fall_quantile=0.1", "--set", "mapl.fall_quantile_from=1"]
+    assert main(["train", "--iterations", "1", "--out", str(resumed), *later]) == 0
+    assert main(["train", "--resume", "--iterations", "1", "--out", str(resumed), "--no-progress"]) == 0
+    assert [level < 0 for _, level in levels] == [False, False, True]  # a resume keeps the installed scorer's 0
 
 
 def test_raw_heads_an_offset_and_a_blended_swap_reach_the_reward_ppo_sees(tmp_path):

@@ -280,7 +280,8 @@ class MaplLoop:
                 self.env.critic_inputs = self.reward.critic_inputs
         else:
             self.reward.swap_scorer(self.scorer, self.cfg.swap_blend * self.trainer.steps_per_iter)
-        fall = self.cfg.fall_quantile if self.trainer.next_iteration >= self.cfg.fall_quantile_from else None
+        installed_at = self.state["last_update_iteration"] + 1  # PPO iterations before this scorer's round
+        fall = self.cfg.fall_quantile if installed_at >= self.cfg.fall_quantile_from else None
         if (self.cfg.reward_floor is not None or self.cfg.fall_quantile is not None) and len(self.buffer):
             states = stack_features(self.buffer.all().features).reshape(-1, STATE_DIM)  # the scorer's normalisation
             self.reward.set_floor(states, self.cfg.reward_floor)
