@@ -123,13 +123,15 @@ train:
       class_name: GaussianDistribution
       init_std: 1.0
   critic:
-    class_name: MLPModel
+    class_name: mapl.rewards.value_baseline:PotentialBaselineCritic
     hidden_dims:
     - 128
     - 128
     - 128
     activation: elu
     obs_normalization: false
+    potential_scale: 1.0
+    residual_scale: 0.01
 mapl:
   objectives:
   - velocity
@@ -152,18 +154,26 @@ mapl:
   initial_pairs: 500
   initial_labels: null
   update_every: 50
+  early_updates:
+  - 10
+  - 25
   pairs_per_update: 500
   max_training_pairs: 1000
   label_falls: false
   pair_sampling: matched
   match_neighbours: 10
   scorer_update: retrain
-  reward_mode: score
+  reward_mode: potential
   reward_scale: 1.0
+  reward_offset: 0.0
+  normalise_heads: true
+  swap_blend: 0
   reward_floor: null
-  privileged_critic: false
-  value_baseline: none
-  terminal_potential: state
+  privileged_critic: true
+  value_baseline: potential
+  terminal_potential: zero
+  fall_quantile: 0.05
+  fall_quantile_from: 0
   scorer:
     embed_dim: 128
     ff_dim: 256
