@@ -18,7 +18,6 @@ import json
 from pathlib import Path
 
 import numpy as np
-import torch
 from run_rollout import rebuild, roll_out, rollout_arguments
 
 from mapl.sim.features import BASE_DIM, FEATURES
@@ -59,10 +58,9 @@ def speed_response(reward, states: np.ndarray, speeds: np.ndarray) -> list[dict[
         probe = states.copy()
         probe[:, VX] = v
         probe[:, ERR_VX] = probe[:, COMMAND_X] - v
-        with torch.inference_mode():
-            heads = reward.heads(torch.from_numpy(probe))
-            sigma = heads @ reward.lambdas
-        rows.append({"vx": float(v), "heads": [float(h) for h in heads.mean(0)], "sigma": float(sigma.mean())})
+        sigma = reward.potential(probe)  # sigma as the reward computes it; sets reward.last_heads
+        heads = [float(h) for h in reward.last_heads.mean(0)]
+        rows.append({"vx": float(v), "heads": heads, "sigma": float(sigma.mean())})
     return rows
 
 
