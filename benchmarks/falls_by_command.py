@@ -16,7 +16,7 @@ import json
 from pathlib import Path
 
 import numpy as np
-from run_rollout import fell, rebuild, roll_out, rollout_arguments
+from run_rollout import fell, rebuild, roll_out, rollout_arguments, run_dirs
 
 BINS = np.linspace(-1.0, 1.0, 11)
 
@@ -47,11 +47,10 @@ def by_command(data: dict[str, np.ndarray]) -> list[dict[str, float]]:
 
 
 def main() -> None:
-    parser = rollout_arguments(__doc__, envs=256, steps=600)
-    parser.add_argument("more_runs", type=Path, nargs="*", help="further run folders, rolled out the same way")
+    parser = rollout_arguments(__doc__, envs=256, steps=600, many=True)
     parser.add_argument("--deterministic", action="store_true", help="the actor's mean action, as in mapl eval")
     args = parser.parse_args()
-    for run in (args.run_dir, *args.more_runs):
+    for run in run_dirs(args):
         data = record_commands(run, args.envs, args.steps, args.seed, args.threads, not args.deterministic)
         head = {"run_dir": str(run), "envs": args.envs, "steps": args.steps, "deterministic": args.deterministic}
         print(json.dumps({**head, "bins": by_command(data)}))

@@ -46,15 +46,23 @@ def rebuild(
     return env, reward, policy
 
 
-def rollout_arguments(description: str, envs: int, steps: int) -> argparse.ArgumentParser:
-    """The command line both rollout benchmarks share: RUN_DIR, --envs, --steps, --seed, --threads."""
+def rollout_arguments(description: str, envs: int, steps: int, many: bool = False) -> argparse.ArgumentParser:
+    """The command line the rollout benchmarks share: RUN_DIR (more of them if ``many``), --envs, --steps,
+    --seed, --threads."""
     parser = argparse.ArgumentParser(description=description, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("run_dir", type=Path)
+    if many:
+        parser.add_argument("more_runs", type=Path, nargs="*", help="further run folders, rolled out the same way")
     parser.add_argument("--envs", type=int, default=envs)
     parser.add_argument("--steps", type=int, default=steps)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=1)
     return parser
+
+
+def run_dirs(args: argparse.Namespace) -> list[Path]:
+    """Every run folder named on a ``many`` command line, in order."""
+    return [args.run_dir, *getattr(args, "more_runs", [])]
 
 
 def roll_out(env: Any, policy: Any, steps: int, read: Callable[[Any], dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
