@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shlex
 import shutil
 from pathlib import Path
 
@@ -50,9 +51,19 @@ def archive(runs_dir: Path, to: Path, only: str = "") -> list[dict[str, str]]:
         rows.append({"terrain": entry["terrain"], "method": entry["method"], "setting": setting,
                      "seed": str(entry["seed"]), "csv": csv_path})  # fmt: skip
     kept["runs"] = sorted(entries.values(), key=lambda e: e["run_id"])
+    kept["command"] = whole_grid(manifest.get("command", ""))
     target.parent.mkdir(parents=True, exist_ok=True)
     target.write_text(json.dumps(kept, indent=1) + "\n")
     return rows
+
+
+def whole_grid(command: str) -> str:
+    """The sweep command without its ``--only``: an archive gathers runs of several such calls of one grid."""
+    words = shlex.split(command)
+    if "--only" in words:
+        at = words.index("--only")
+        del words[at : at + 2]
+    return shlex.join(words)
 
 
 def update_index(rows: list[dict[str, str]], index: Path = INDEX) -> list[dict[str, str]]:
