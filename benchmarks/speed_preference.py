@@ -9,7 +9,11 @@ and policy: the mean forward velocity, each head's mean and the weighted sigma's
 reward already prefers the faster gait and the run's policy has not found it (an RL problem); where it scores
 lower, the reward itself pays for going slower (a scorer problem), and the heads say which objective does.
 ``speed_response`` probes the scorer directly: the same states with only their forward velocity (and its error)
-set to 0, 0.1, ..., 1.2 m/s, so it shows at which speed each head peaks for this command. Prints one JSON object.
+set to 0, 0.1, ..., 1.2 m/s, so it shows at which speed each head peaks for this command. ``posture_swap`` (on
+the other policy's rows) scores the other policy's states again with their base height, then also their roll and
+pitch, set to the run's own policy's means at that command: where the velocity head's score of the other gait
+moves with them, that head reads posture, not only velocity. ``lateral_response`` (on the run's own rows) sets the
+lateral velocity of its own states to 0, 0.1, 0.2, 0.3 m/s (the command's is 0). Prints one JSON object.
 """
 
 from __future__ import annotations
@@ -31,6 +35,9 @@ def column(feature: str) -> int:
 
 
 VX, COMMAND_X, ERR_VX = column("lin_vel_xy"), column("commands"), BASE_DIM
+HEIGHT, ROLL_PITCH = column("base_height"), slice(column("roll_pitch"), column("roll_pitch") + 2)
+VY, COMMAND_Y, ERR_VY = VX + 1, COMMAND_X + 1, ERR_VX + 1
+LATERAL = (0.0, 0.1, 0.2, 0.3)  # m/s
 
 
 def score_policy(env, reward, policy, command: float, steps: int, settle: int) -> tuple[dict, np.ndarray]:
@@ -51,17 +58,36 @@ def score_policy(env, reward, policy, command: float, steps: int, settle: int) -
     return row, data["states"].reshape(-1, data["states"].shape[-1])
 
 
-def speed_response(reward, states: np.ndarray, speeds: np.ndarray) -> list[dict[str, float | list[float]]]:
-    """Per-head means over ``states`` with their forward velocity (and its error) set to each of ``speeds``."""
+def speed_response(
+    reward, states: np.ndarray, speeds: np.ndarray, axis: tuple[int, int, int] = (VX, COMMAND_X, ERR_VX)
+) -> list[dict[str, float | list[float]]]:
+    """Per-head means over ``states`` with their velocity along ``axis`` (velocity, command and error
+    columns; default forward) and its error set to each of ``speeds``."""
+    velocity, command, error = axis
     rows = []
     for v in speeds:
         probe = states.copy()
-        probe[:, VX] = v
-        probe[:, ERR_VX] = probe[:, COMMAND_X] - v
+        probe[:, velocity] = v
+        probe[:, error] = probe[:, command] - v
         sigma = reward.potential(probe)  # sigma as the reward computes it; sets reward.last_heads
         heads = [float(h) for h in reward.last_heads.mean(0)]
-        rows.append({"vx": float(v), "heads": heads, "sigma": float(sigma.mean())})
+        rows.append({"vx" if velocity == VX else "vy": float(v), "heads": heads, "sigma": float(sigma.mean())})
     return rows
+
+
+def posture_swap(reward, states: np.ndarray, own: np.ndarray) -> dict[str, list[float]]:
+    """Per-head means over ``states`` as they are, with ``own``'s mean base height, and with its height and
+    roll/pitch as well."""
+
+    def heads(probe: np.ndarray) -> list[float]:
+        reward.potential(probe)
+        return [float(h) for h in reward.last_heads.mean(0)]
+
+    probe = states.copy()
+    probe[:, HEIGHT] = own[:, HEIGHT].mean()
+    as_own_height = heads(probe)
+    probe[:, ROLL_PITCH] = own[:, ROLL_PITCH].mean(axis=0)
+    return {"as_is": heads(states), "own_height": as_own_height, "own_height_roll_pitch": heads(probe)}
 
 
 def main() -> None:
@@ -76,10 +102,15 @@ def main() -> None:
     other = load_inference_policy(args.other, env)
     rows, speeds = [], np.round(np.arange(0.0, 1.21, 0.1), 2)
     for command in (float(c) for c in args.commands.split(",")):
-        for name, policy in (("own", own), ("other", other)):
-            row, states = score_policy(env, reward, policy, command, args.steps, args.settle)
-            rows.append({"command": command, "policy": name, **row,
-                         "speed_response": speed_response(reward, states, speeds)})  # fmt: skip
+        own_row, own_states = score_policy(env, reward, own, command, args.steps, args.settle)
+        other_row, other_states = score_policy(env, reward, other, command, args.steps, args.settle)
+        lateral = speed_response(reward, own_states, np.array(LATERAL), axis=(VY, COMMAND_Y, ERR_VY))
+        rows.append({"command": command, "policy": "own", **own_row,
+                     "speed_response": speed_response(reward, own_states, speeds),
+                     "lateral_response": lateral})  # fmt: skip
+        rows.append({"command": command, "policy": "other", **other_row,
+                     "speed_response": speed_response(reward, other_states, speeds),
+                     "posture_swap": posture_swap(reward, other_states, own_states)})  # fmt: skip
     head = {"run_dir": str(args.run_dir), "other": str(args.other), "objectives": list(reward.scorer.objectives)}
     print(json.dumps({**head, "lambdas": [float(x) for x in reward.lambdas], "rows": rows}, indent=1))
 

@@ -141,6 +141,22 @@ def test_a_fall_quantile_run_sets_the_fall_potential_from_its_buffer_and_again_o
     assert [level < 0 for _, level in levels] == [False, False, True]  # a resume keeps the installed scorer's 0
 
 
+def test_a_run_with_prompt_inputs_saves_and_reloads_a_scorer_whose_heads_read_their_own_features(tmp_path, capsys):
+    from mapl.methods.mapl import load_scorer
+
+    run = tmp_path / "prompt-inputs"
+    assert main(["train", "--iterations", "2", "--out", str(run), *TINY, "--set", "mapl.scorer_inputs=prompt"]) == 0
+    scorer = load_scorer(run / "checkpoints" / "scorer.pt")
+    widths = [len(cols) for cols in scorer.cfg.head_inputs]
+    assert len(widths) == 3 and all(0 < w < STATE_DIM for w in widths)
+    assert main(["train", "--resume", "--iterations", "1", "--out", str(run), "--no-progress"]) == 0
+    assert "scorer_inputs: prompt" in (run / "config.yaml").read_text()
+    capsys.readouterr()
+    bad = ["train", "--iterations", "1", "--out", str(tmp_path / "bad"), *TINY, "--set", "mapl.scorer_inputs=some"]
+    assert main(bad) != 0
+    assert "scorer_inputs must be 'all' or 'prompt'" in capsys.readouterr().err
+
+
 def test_raw_heads_an_offset_and_a_blended_swap_reach_the_reward_ppo_sees(tmp_path):
     run = tmp_path / "variants"
     flags = [*TINY, "--reward-mode", "potential", "--set", "mapl.reward_offset=10", "--set", "mapl.swap_blend=1",

@@ -56,6 +56,45 @@ def test_scorer_learns_a_known_preference_function():
     assert set(result["val_accuracy"]) == {"a", "b"} and result["train_loss"][-1] < result["train_loss"][0]
 
 
+def test_a_head_with_its_own_inputs_ignores_every_other_column_in_both_paths():
+    torch.manual_seed(0)
+    inputs = [[0, 1, 19], [13]]
+    model = PreferenceScorer(ScorerConfig(objectives=["a", "b"], head_inputs=inputs, **SMALL)).eval()
+    x = torch.randn(6, STATE_DIM)
+    moved = x.clone()
+    moved[:, 13] += 3.0  # b's only column
+    moved[:, 5] -= 2.0  # a column no head reads
+    before, after = model.score_states(x), model.score_states(moved)
+    assert torch.equal(before[:, 0], after[:, 0]) and not torch.allclose(before[:, 1], after[:, 1])
+    assert torch.allclose(model(x.reshape(2, 3, -1)).reshape(6, -1), before)  # the sequence path agrees
+    sequences = PreferenceScorer(
+        ScorerConfig(objectives=["a", "b"], head_inputs=inputs, context="trajectory", **SMALL)
+    ).eval()
+    assert torch.equal(sequences(x.reshape(2, 3, -1))[..., 0], sequences(moved.reshape(2, 3, -1))[..., 0])
+    for bad in ([[0]], [[0], []], [[0], [STATE_DIM]]):
+        with pytest.raises(ConfigError, match="head_inputs"):
+            ScorerConfig(objectives=["a", "b"], head_inputs=bad, **SMALL)
+
+
+def test_prompt_inputs_give_each_head_the_columns_of_the_features_its_teacher_sees():
+    from mapl.methods.mapl import head_inputs
+    from mapl.objectives.prompts import build_queries
+    from mapl.objectives.spec import load_objectives
+    from mapl.sim.features import BASE_DIM, FEATURES, feature_columns
+
+    start = {name: sum(f.width for f in list(FEATURES.values())[:i]) for i, name in enumerate(FEATURES)}
+    velocity, stability, smoothness = head_inputs(build_queries("momq", load_objectives()))
+    assert {start["lin_vel_xy"], start["commands"], BASE_DIM, BASE_DIM + 2} <= set(velocity)
+    assert start["base_height"] in stability and start["base_height"] not in velocity
+    assert start["roll_pitch"] not in velocity + stability + smoothness  # no prompt shows the tilt
+    assert start["action_change"] in smoothness
+    (overall,) = head_inputs(build_queries("sosq", load_objectives()))
+    assert set(velocity + stability + smoothness) <= set(overall)
+    assert feature_columns(["yaw_rate"]) == [start["yaw_rate"]]  # no error without the commands
+    with pytest.raises(ValueError, match="unknown features"):
+        feature_columns(["tilt"])
+
+
 def test_paper_schedule_and_defaults():
     cfg = ScorerTrainConfig()
     assert (cfg.batch_size, cfg.epochs) == (32, 80)

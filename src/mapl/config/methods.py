@@ -71,6 +71,9 @@ class MaplConfig:
     # "auto": AUTO_FALL_QUANTILE off the plane where a fall ends in a potential (potential reward, terminal zero)
     fall_quantile: float | str | None = field(default="auto", metadata={"checked_by_class": True})
     fall_quantile_from: int = 0  # PPO iterations during which a fall still ends in 0 (from the next swap: the quantile)
+    # "all": every head reads the whole state vector (the paper); "prompt": each head reads only the features its
+    # objective's prompt shows the teacher (scoring/model.py, ScorerConfig.head_inputs)
+    scorer_inputs: str = "all"
     scorer: dict[str, Any] = field(default_factory=dict)  # ScorerConfig overrides
     scorer_train: dict[str, Any] = field(default_factory=dict)  # ScorerTrainConfig overrides
 
@@ -110,6 +113,8 @@ class MaplConfig:
         if any(int(n) < 1 for n in self.early_updates):
             raise ConfigError(f"mapl.early_updates must be PPO iteration counts >= 1, got {self.early_updates!r}")
         self.early_updates = sorted({int(n) for n in self.early_updates})
+        if self.scorer_inputs not in ("all", "prompt"):
+            raise ConfigError(f"scorer_inputs must be 'all' or 'prompt', got {self.scorer_inputs!r}")
         if self.scorer_update not in ("retrain", "finetune"):
             raise ConfigError(f"scorer_update must be 'retrain' or 'finetune', got {self.scorer_update!r}")
         for name in ("votes", "horizon", "states", "buffer_size", "initial_trajectories", "initial_pairs",
@@ -122,7 +127,9 @@ class MaplConfig:
         from mapl.scoring.train import ScorerTrainConfig
 
         # the loop sets the scorer's input width and heads and the round's seed; the rest are typed overrides
-        self.scorer = _typed_overrides(ScorerConfig, self.scorer, "mapl.scorer", ("input_dim", "objectives"))
+        self.scorer = _typed_overrides(
+            ScorerConfig, self.scorer, "mapl.scorer", ("input_dim", "objectives", "head_inputs")
+        )
         self.scorer_train = _typed_overrides(ScorerTrainConfig, self.scorer_train, "mapl.scorer_train", ("seed",))
 
 

@@ -30,13 +30,13 @@ from mapl.config.methods import MaplConfig
 from mapl.config.run import RunConfig
 from mapl.errors import ConfigError, MaplError
 from mapl.methods.registry import initial_policy_steps
-from mapl.objectives.prompts import build_queries
+from mapl.objectives.prompts import OVERALL, Query, build_queries
 from mapl.objectives.spec import load_objectives
 from mapl.rewards.learned import LAMBDA_PRESETS, LearnedReward, critic_width, head_scores, resolve_lambdas
 from mapl.run_folder import RunFolder, write_atomic
 from mapl.scoring.model import PreferenceScorer, ScorerConfig
 from mapl.scoring.train import PairData, ScorerTrainConfig, train_scorer
-from mapl.sim.features import STATE_DIM, stack_features
+from mapl.sim.features import STATE_DIM, feature_columns, stack_features
 from mapl.store.label_store import LabelStore
 from mapl.teachers.labeler import Labeler, LabelSettings
 from mapl.trajectories.buffer import TrajectoryBuffer
@@ -61,6 +61,7 @@ class MaplLoop:
         self.objectives = load_objectives(cfg.objectives, cfg.objective_files, cfg.objective_params)
         self.queries = build_queries(cfg.query, self.objectives)
         self.label_names = [name for q in self.queries for name in q.outputs]  # one scorer head each
+        self.head_inputs = head_inputs(self.queries) if cfg.scorer_inputs == "prompt" else None
         weights = cfg.lambdas or (LAMBDA_PRESETS[env.cfg.terrain] if len(self.label_names) > 1 else {})
         if len(self.label_names) == 1 and not cfg.lambdas:
             weights = {self.label_names[0]: 1.0}  # a single overall preference (SOSQ / LAPP-style)
@@ -234,7 +235,8 @@ class MaplLoop:
         if len(data) < 2:
             raise MaplError("fewer than 2 labelled pairs: the teacher failed on every batch (see the label summary)")
         if self.scorer is None or self.cfg.scorer_update == "retrain":
-            scorer_cfg = {"input_dim": STATE_DIM, "objectives": self.label_names, **self.cfg.scorer}
+            scorer_cfg = {"input_dim": STATE_DIM, "objectives": self.label_names, "head_inputs": self.head_inputs,
+                          **self.cfg.scorer}  # fmt: skip
             scorer = PreferenceScorer(ScorerConfig(**scorer_cfg))
         else:
             scorer = copy.deepcopy(self.scorer)
@@ -362,6 +364,16 @@ def privileged_critic_width(config: RunConfig) -> int:
         return 0
     objectives = load_objectives(cfg.objectives, cfg.objective_files, cfg.objective_params)
     return critic_width(sum(len(q.outputs) for q in build_queries(cfg.query, objectives)))
+
+
+def head_inputs(queries: list[Query]) -> list[list[int]]:
+    """Per scorer head (``queries``' outputs in order), the state-vector columns of the features its prompt shows."""
+    inputs = []
+    for query in queries:
+        for name in query.outputs:
+            shown = query.fields if name == OVERALL else next(o for o in query.objectives if o.name == name).fields
+            inputs.append(feature_columns([f.feature for f in shown]))
+    return inputs
 
 
 def load_scorer(path: Path) -> PreferenceScorer:

@@ -38,6 +38,9 @@ class ScorerConfig:
     dropout: float = 0.1
     max_len: int = 64
     context: str = "state"
+    # per objective, the state-vector columns its head reads (the others are set to their mean); None: all.
+    # The trunk runs once per head: a head cannot learn a proxy from features its teacher was never shown.
+    head_inputs: list[list[int]] | None = None
 
     def __post_init__(self) -> None:
         from mapl.errors import ConfigError
@@ -48,6 +51,13 @@ class ScorerConfig:
             raise ConfigError("the scorer needs at least one objective head")
         if self.embed_dim % self.num_heads:
             raise ConfigError("scorer embed_dim must be a multiple of num_heads")
+        if self.head_inputs is not None:
+            ok = len(self.head_inputs) == len(self.objectives) and all(
+                cols and all(isinstance(c, int) and 0 <= c < self.input_dim for c in cols) for cols in self.head_inputs
+            )
+            if not ok:
+                raise ConfigError(f"scorer head_inputs must give each of the {len(self.objectives)} heads a non-empty "
+                                  f"list of columns in 0..{self.input_dim - 1}")  # fmt: skip
 
 
 class PreferenceScorer(nn.Module):
@@ -69,6 +79,10 @@ class PreferenceScorer(nn.Module):
         self.trunk = nn.TransformerEncoder(layer, cfg.num_layers, enable_nested_tensor=False)
         self.final_norm = nn.LayerNorm(cfg.embed_dim)
         self.heads = nn.ModuleDict({name: nn.Linear(cfg.embed_dim, 1) for name in cfg.objectives})
+        mask = torch.zeros(len(cfg.objectives), cfg.input_dim)
+        for k, cols in enumerate(cfg.head_inputs or []):
+            mask[k, cols] = 1.0
+        self.input_mask = mask if cfg.head_inputs else None  # (K, D), fixed by the config: not a saved buffer
 
     @property
     def objectives(self) -> list[str]:
@@ -83,10 +97,13 @@ class PreferenceScorer(nn.Module):
         if self.position is None:  # each state attends only to itself: score the states one by one
             b, t, d = states.shape
             return self.score_states(states.reshape(b * t, d)).reshape(b, t, -1)
-        x = self.embed((states - self.feature_mean) / self.feature_std)
-        x = x + self.position(torch.arange(states.shape[1], device=states.device))
-        h = self.final_norm(self.trunk(x))
-        return torch.cat([head(h) for head in self.heads.values()], dim=-1)
+        z = (states - self.feature_mean) / self.feature_std
+        position = self.position(torch.arange(states.shape[1], device=states.device))
+        if self.input_mask is None:
+            h = self.final_norm(self.trunk(self.embed(z) + position))
+            return torch.cat([head(h) for head in self.heads.values()], dim=-1)
+        return torch.cat([head(self.final_norm(self.trunk(self.embed(z * m) + position)))
+                          for head, m in zip(self.heads.values(), self.input_mask, strict=True)], dim=-1)  # fmt: skip
 
     def score_states(self, states: torch.Tensor) -> torch.Tensor:
         """Raw per-state scores (N, K) of independent states (N, D): one token per sequence.
@@ -96,9 +113,21 @@ class PreferenceScorer(nn.Module):
         eval mode). In training, the attention dropout of that weight becomes dropping a head's value slice:
         the same distribution as ``nn.TransformerEncoderLayer``, at a fraction of the cost.
         """
+        z = (states - self.feature_mean) / self.feature_std
+        if self.input_mask is None:
+            return self._score_normalised(z, self.heads.values())
+        k, n = self.input_mask.shape[0], z.shape[0]
+        views = (z.unsqueeze(0) * self.input_mask.unsqueeze(1)).reshape(k * n, -1)  # every head's view at once
+        h = self._score_normalised(views, [nn.Identity()]).reshape(k, n, -1)
+        weight = torch.cat([head.weight for head in self.heads.values()])  # (K, E)
+        bias = torch.cat([head.bias for head in self.heads.values()])
+        return torch.einsum("kne,ke->nk", h, weight) + bias
+
+    def _score_normalised(self, z: torch.Tensor, outputs) -> torch.Tensor:
+        """The lone-token path on normalised states (N, D): ``outputs`` applied to the final features."""
         p = self.cfg.dropout if self.training else 0.0
         masks = _Masks(p) if p > 0.0 else None
-        x = self.embed((states - self.feature_mean) / self.feature_std)
+        x = self.embed(z)
         if self.position is not None:
             x = x + self.position.weight[0]
         for layer in self.trunk.layers:
@@ -112,7 +141,7 @@ class PreferenceScorer(nn.Module):
             ff = _dropout(layer.activation(layer.linear1(layer.norm2(x))), masks)
             x = x + _dropout(layer.linear2(ff), masks)
         h = self.final_norm(x)
-        return torch.cat([head(h) for head in self.heads.values()], dim=-1)
+        return torch.cat([out(h) for out in outputs], dim=-1)
 
     def normalised(self, raw: torch.Tensor) -> torch.Tensor:
         """Per-head scores with zero mean and unit spread over the reference states (so lambda means weight)."""

@@ -15,7 +15,7 @@ without first learning a subtraction from a few hundred noisy pairs.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -77,6 +77,25 @@ DERIVED = ("err_vx", "err_vy", "err_yaw")  # commands - (lin_vel_xy, yaw_rate)
 BASE_DIM = sum(f.width for f in FEATURES.values())
 STATE_DIM = BASE_DIM + len(DERIVED)
 SUMMED = tuple(name for name, f in FEATURES.items() if f.reduce == "sum")
+
+
+def feature_columns(names: Sequence[str]) -> list[int]:
+    """The state-vector columns of features ``names``, with each DERIVED error whose two sides are among them
+    (err_vx and err_vy: commands and lin_vel_xy; err_yaw: commands and yaw_rate). Unknown names are refused."""
+    unknown = sorted(set(names) - set(FEATURES))
+    if unknown:
+        raise ValueError(f"unknown features {unknown}; known: {sorted(FEATURES)}")
+    columns, start = [], 0
+    for name, feat in FEATURES.items():
+        if name in names:
+            columns += range(start, start + feat.width)
+        start += feat.width
+    if "commands" in names:
+        columns += [BASE_DIM, BASE_DIM + 1] if "lin_vel_xy" in names else []
+        columns += [BASE_DIM + 2] if "yaw_rate" in names else []
+    return columns
+
+
 assert all(FEATURES[name].width == 1 for name in SUMMED), "summed features are scalars"
 
 
