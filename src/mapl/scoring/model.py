@@ -82,7 +82,8 @@ class PreferenceScorer(nn.Module):
         mask = torch.zeros(len(cfg.objectives), cfg.input_dim)
         for k, cols in enumerate(cfg.head_inputs or []):
             mask[k, cols] = 1.0
-        self.input_mask = mask if cfg.head_inputs else None  # (K, D), fixed by the config: not a saved buffer
+        # (K, D), fixed by the config: moves with the model's device but is not saved with its weights
+        self.register_buffer("input_mask", mask if cfg.head_inputs else None, persistent=False)
 
     @property
     def objectives(self) -> list[str]:
