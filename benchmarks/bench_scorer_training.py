@@ -4,6 +4,7 @@
     python benchmarks/bench_scorer_training.py --cpu-preset  # the CPU preset's (128 / 256)
     python benchmarks/bench_scorer_training.py --threads 2   # torch threads while training (default 1)
     python benchmarks/bench_scorer_training.py --busy        # beside a CPU-bound process (a busy loop)
+    python benchmarks/bench_scorer_training.py --cpu-preset --inputs prompt --pairs 1000   # a MAPL round's default
 
 Pairs are synthetic (random state features with a known preference rule); the cost does not depend on it.
 """
@@ -18,6 +19,10 @@ import time
 import numpy as np
 import torch
 
+from mapl.config.methods import MaplConfig
+from mapl.methods.mapl import head_inputs
+from mapl.objectives.prompts import build_queries
+from mapl.objectives.spec import load_objectives
 from mapl.scoring.model import PreferenceScorer, ScorerConfig
 from mapl.scoring.train import PairData, ScorerTrainConfig, train_scorer
 from mapl.sim.features import STATE_DIM
@@ -30,6 +35,7 @@ def main() -> None:
     parser.add_argument("--cpu-preset", action="store_true")
     parser.add_argument("--threads", type=int, default=ScorerTrainConfig.threads, help="0: torch's default")
     parser.add_argument("--busy", action="store_true", help="run beside another CPU-bound process")
+    parser.add_argument("--inputs", choices=("all", "prompt"), default="all", help="mapl.scorer_inputs")
     args = parser.parse_args()
     burner = multiprocessing.Process(target=_spin, daemon=True) if args.busy else None
     if burner is not None:
@@ -39,6 +45,8 @@ def main() -> None:
     f = -np.abs(x[..., 0]).sum(-1)
     y = np.repeat((f[:, 1] > f[:, 0]).astype(np.float32)[:, None], 3, axis=1)
     arch = {"embed_dim": 128, "ff_dim": 256} if args.cpu_preset else {}
+    if args.inputs == "prompt":
+        arch["head_inputs"] = head_inputs(build_queries(MaplConfig.query, load_objectives(MaplConfig().objectives)))
     model = PreferenceScorer(ScorerConfig(input_dim=STATE_DIM, **arch))
     start = time.perf_counter()
     result = train_scorer(model, PairData(x, y), ScorerTrainConfig(epochs=args.epochs, threads=args.threads))
@@ -51,6 +59,7 @@ def main() -> None:
                 "pairs": args.pairs,
                 "epochs": args.epochs,
                 "scorer": "cpu preset" if args.cpu_preset else "paper",
+                "inputs": args.inputs,
                 "seconds": round(elapsed, 1),
                 "torch_threads": args.threads or torch.get_num_threads(),
                 "beside_a_busy_process": args.busy,

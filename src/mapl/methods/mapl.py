@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import copy
 import json
+import time
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
@@ -241,7 +242,9 @@ class MaplLoop:
         else:
             scorer = copy.deepcopy(self.scorer)
         train_cfg = ScorerTrainConfig(**{"seed": int(self.state["round"]), **self.cfg.scorer_train})
+        started = time.perf_counter()
         result = train_scorer(scorer, data, train_cfg, progress=self.progress)
+        train_seconds = time.perf_counter() - started
         # the head scale is set on the states the policy visits; an imported round has only its pairs' states
         states = stack_features(self.buffer.all().features) if len(self.buffer) else data.states
         reference = torch.as_tensor(states.reshape(-1, STATE_DIM))
@@ -255,7 +258,8 @@ class MaplLoop:
                    tmp)  # fmt: skip
         tmp.replace(path)
         return {"val_accuracy": result["val_accuracy"], "final_loss": result["train_loss"][-1],
-                "num_train": result["num_train"], "num_val": result["num_val"], **swap}  # fmt: skip
+                "num_train": result["num_train"], "num_val": result["num_val"], "train_seconds": train_seconds,
+                **swap}  # fmt: skip
 
     def _swap_change(self, old: PreferenceScorer, new: PreferenceScorer, states: torch.Tensor) -> dict[str, float]:
         """How much sigma moves when ``new`` replaces ``old``, on the buffer's states: the correlation of the two
