@@ -1,6 +1,7 @@
 """Cost of the learned reward in the env step, at 1024 envs: expert reward alone vs learned reward replacing it.
 
     python benchmarks/bench_learned_reward.py --num-envs 1024 --steps 100
+    python benchmarks/bench_learned_reward.py --inputs prompt   # each head reads its prompt's features (default)
 
 The learned reward runs the scorer once per env per step (``score_states``) on the live state features. Two
 scorer sizes: the paper's (embedding 256, feed-forward 512) and the CPU preset's (128, 256). Interleaved
@@ -17,6 +18,10 @@ import numpy as np
 import torch
 
 import mapl
+from mapl.config.methods import MaplConfig
+from mapl.methods.mapl import head_inputs
+from mapl.objectives.prompts import build_queries
+from mapl.objectives.spec import load_objectives
 from mapl.rewards.learned import LAMBDA_PRESETS, LearnedReward, resolve_lambdas
 from mapl.rewards.wrapper import RewardWrapper
 from mapl.scoring.model import PreferenceScorer, ScorerConfig
@@ -36,12 +41,16 @@ def main() -> None:
     parser.add_argument("--num-envs", type=int, default=1024)
     parser.add_argument("--steps", type=int, default=100)
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--inputs", choices=("all", "prompt"), default="all", help="mapl.scorer_inputs")
     args = parser.parse_args()
     env = RewardWrapper(mapl.make_vec_env("plane", args.num_envs, seed=0))
     sizes = {"paper (256/512)": {}, "cpu preset (128/256)": {"embed_dim": 128, "ff_dim": 256}}
     rewards = {}
+    inputs = None
+    if args.inputs == "prompt":
+        inputs = head_inputs(build_queries(MaplConfig.query, load_objectives(MaplConfig().objectives)))
     for name, arch in sizes.items():
-        scorer = PreferenceScorer(ScorerConfig(input_dim=STATE_DIM, **arch))
+        scorer = PreferenceScorer(ScorerConfig(input_dim=STATE_DIM, head_inputs=inputs, **arch))
         scorer.normalise_heads(torch.randn(4096, STATE_DIM))
         lam = resolve_lambdas(scorer.objectives, LAMBDA_PRESETS["plane"])
         rewards[name] = LearnedReward(scorer, lam, args.num_envs, interval=10)
@@ -54,7 +63,7 @@ def main() -> None:
             env.reward = reward
             times[name].append(step_time(env, args.steps))
     base = float(np.median(times["expert"]))
-    out = {"num_envs": args.num_envs, "expert_step_ms": round(base * 1e3, 2)}
+    out = {"num_envs": args.num_envs, "inputs": args.inputs, "expert_step_ms": round(base * 1e3, 2)}
     for name in rewards:
         t = float(np.median(times[name]))
         out[name] = {"step_ms": round(t * 1e3, 2), "added_percent": round(100 * (t - base) / base, 1)}

@@ -75,7 +75,7 @@ def test_an_older_run_gets_the_settings_it_ran_with(tmp_path):
         del data["mapl"][key]
     old = RunConfig.from_dict(data)
     assert old.mapl.privileged_critic is False and old.mapl.terminal_potential == "state"
-    assert old.mapl.early_updates == []
+    assert old.mapl.early_updates == [] and old.mapl.scorer_inputs == "all"
     waves = resolve(tmp_path, method="mapl", terrain="waves", num_envs=4).to_dict()
     del waves["mapl"]["fall_quantile"]  # a folder from before the setting, its other settings today's
     assert RunConfig.from_dict(waves).mapl.fall_quantile is None
@@ -85,6 +85,7 @@ def test_mapl_ships_the_fixed_potential_difference_costly_falls_off_the_plane_an
     mapl = resolve(tmp_path, method="mapl", num_envs=4).mapl
     assert (mapl.reward_mode, mapl.privileged_critic, mapl.value_baseline) == ("potential", True, "potential")
     assert mapl.terminal_potential == "zero" and mapl.early_updates == [10, 25]
+    assert mapl.scorer_inputs == "prompt"  # each head reads what its teacher is shown
     assert mapl.fall_quantile is None  # on the plane a fall ends in 0 (the 5% quantile slowed learning there)
     for terrain in ("waves", "stairs", "obstacles"):  # off it a fall ends low, so that it costs
         assert resolve(tmp_path, method="mapl", num_envs=4, terrain=terrain).mapl.fall_quantile == 0.05
@@ -99,7 +100,7 @@ def test_mapl_ships_the_fixed_potential_difference_costly_falls_off_the_plane_an
     assert (score.privileged_critic, score.value_baseline, score.fall_quantile) == (False, "none", None)
     lapp = resolve(tmp_path, method="lapp", num_envs=4, terrain="waves").mapl
     assert (lapp.reward_mode, lapp.privileged_critic, lapp.value_baseline) == ("score", False, "none")
-    assert lapp.fall_quantile is None
+    assert lapp.fall_quantile is None and lapp.scorer_inputs == "all"
     with pytest.raises(ConfigError, match="reward_mode"):
         resolve(tmp_path, method="mapl", num_envs=4, method_flags={"reward_mode": "difference"})
 

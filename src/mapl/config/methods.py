@@ -71,9 +71,10 @@ class MaplConfig:
     # "auto": AUTO_FALL_QUANTILE off the plane where a fall ends in a potential (potential reward, terminal zero)
     fall_quantile: float | str | None = field(default="auto", metadata={"checked_by_class": True})
     fall_quantile_from: int = 0  # PPO iterations during which a fall still ends in 0 (from the next swap: the quantile)
-    # "all": every head reads the whole state vector (the paper); "prompt": each head reads only the features its
-    # objective's prompt shows the teacher (scoring/model.py, ScorerConfig.head_inputs)
-    scorer_inputs: str = "all"
+    # "prompt": each head reads only the features its objective's prompt shows the teacher (scoring/model.py,
+    # ScorerConfig.head_inputs), so no head scores by what its teacher never saw; "all": every head reads the
+    # whole state vector (the paper)
+    scorer_inputs: str = "prompt"
     scorer: dict[str, Any] = field(default_factory=dict)  # ScorerConfig overrides
     scorer_train: dict[str, Any] = field(default_factory=dict)  # ScorerTrainConfig overrides
 
@@ -160,7 +161,7 @@ def run_size_defaults(num_envs: int) -> dict[str, int]:
 #: What a run folder written before these settings existed ran with (its config.yaml lacks them).
 LEGACY_SETTINGS: dict[str, Any] = {
     "privileged_critic": False, "value_baseline": "none", "terminal_potential": "state", "early_updates": [],
-    "fall_quantile": None,
+    "fall_quantile": None, "scorer_inputs": "all",
 }  # fmt: skip
 
 
@@ -216,6 +217,7 @@ LAPP_DEFAULTS: dict[str, Any] = {
     "reward_mode": "score",
     "update_every": 100,  # as measured (docs/benchmarks.md); MAPL's own default is 50
     "early_updates": [],  # LAPP as measured; MAPL's own default adds rounds after 10 and 25 iterations
+    "scorer_inputs": "all",  # LAPP's one predictor reads the whole state
     "max_training_pairs": 500,
     "scorer_train": {"label_noise": 0.1},
 }

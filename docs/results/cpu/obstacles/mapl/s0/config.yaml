@@ -174,6 +174,7 @@ mapl:
   terminal_potential: zero
   fall_quantile: 0.05
   fall_quantile_from: 0
+  scorer_inputs: prompt
   scorer:
     embed_dim: 128
     ff_dim: 256

@@ -172,6 +172,9 @@ mapl:
   privileged_critic: true
   value_baseline: potential
   terminal_potential: zero
+  fall_quantile: null
+  fall_quantile_from: 0
+  scorer_inputs: prompt
   scorer:
     embed_dim: 128
     ff_dim: 256

@@ -173,6 +173,8 @@ mapl:
   value_baseline: potential
   terminal_potential: zero
   fall_quantile: 0.05
+  fall_quantile_from: 0
+  scorer_inputs: prompt
   scorer:
     embed_dim: 128
     ff_dim: 256
