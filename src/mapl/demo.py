@@ -1,9 +1,9 @@
 """``mapl demo``: a short MAPL run on the plane that shows what it learned.
 
-It trains MAPL with the offline rule teacher (a scripted stand-in for an LLM) and the setting measured to
-learn fastest here (the direct score, a scorer update every 50 iterations), then writes a learning-curve
-PNG and two clips, the initial policy and the trained one, and prints linear tracking and base height
-before and after. Rerunning it on the same folder continues an interrupted run instead of starting over.
+It trains MAPL with its shipped defaults and the offline rule teacher (a scripted stand-in for an LLM), then
+writes a learning-curve PNG and two clips, the initial policy and the trained one, and prints linear
+tracking and base height before and after. Rerunning it on the same folder continues an interrupted run
+instead of starting over.
 """
 
 from __future__ import annotations
@@ -61,8 +61,8 @@ def _train_args(args: argparse.Namespace, out: Path, resume: bool, iterations: i
     if resume:
         return ["train", "--resume", *common]
     size = ["--num-envs", str(args.num_envs)] if args.num_envs else []
-    return ["train", "--method", "mapl", "--terrain", "plane", "--teacher", "rules", "--reward-mode", "score",
-            "--update-every", "50", "--seed", str(args.seed), *size, *common]  # fmt: skip
+    return ["train", "--method", "mapl", "--terrain", "plane", "--teacher", "rules", "--seed", str(args.seed),
+            *size, *common]  # fmt: skip
 
 
 def _clips(main, args: argparse.Namespace, out: Path) -> dict[str, Path]:
