@@ -81,19 +81,17 @@ def test_an_older_run_gets_the_settings_it_ran_with(tmp_path):
     assert RunConfig.from_dict(waves).mapl.fall_quantile is None
 
 
-def test_mapl_ships_the_fixed_potential_difference_costly_falls_off_the_plane_and_a_plain_score_critic(tmp_path):
+def test_mapl_ships_the_fixed_potential_difference_costly_falls_and_a_plain_score_critic(tmp_path):
     mapl = resolve(tmp_path, method="mapl", num_envs=4).mapl
     assert (mapl.reward_mode, mapl.privileged_critic, mapl.value_baseline) == ("potential", True, "potential")
     assert mapl.terminal_potential == "zero" and mapl.early_updates == [10, 25]
     assert mapl.scorer_inputs == "prompt"  # each head reads what its teacher is shown
-    assert mapl.fall_quantile is None  # on the plane a fall ends in 0 (the 5% quantile slowed learning there)
-    for terrain in ("waves", "stairs", "obstacles"):  # off it a fall ends low, so that it costs
+    for terrain in ("plane", "waves", "stairs", "obstacles"):  # a fall ends low, so that it costs
         assert resolve(tmp_path, method="mapl", num_envs=4, terrain=terrain).mapl.fall_quantile == 0.05
     given = resolve(tmp_path, method="mapl", num_envs=4, sets=["mapl.fall_quantile=0.2"]).mapl
     assert given.fall_quantile == 0.2
-    for terrain, expected in (("plane", None), ("waves", 0.05)):
-        auto = resolve(tmp_path, method="mapl", num_envs=4, terrain=terrain, sets=["mapl.fall_quantile=auto"]).mapl
-        assert auto.fall_quantile == expected
+    auto = resolve(tmp_path, method="mapl", num_envs=4, sets=["mapl.fall_quantile=auto"]).mapl
+    assert auto.fall_quantile == 0.05
     off = resolve(tmp_path, method="mapl", num_envs=4, terrain="waves", sets=["mapl.fall_quantile=null"]).mapl
     assert off.fall_quantile is None
     score = resolve(tmp_path, method="mapl", num_envs=4, terrain="waves", method_flags={"reward_mode": "score"}).mapl

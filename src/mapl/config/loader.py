@@ -19,7 +19,6 @@ from mapl.config.methods import (
     METHOD_DEFAULTS,
     LLMRewardConfig,
     MaplConfig,
-    fall_quantile_for,
     llm_reward_config_from_dict,
     mapl_config_from_dict,
     run_size_defaults,
@@ -72,8 +71,6 @@ def resolve_run_config(request: RunRequest) -> RunConfig:
     if defaults.section == "mapl":
         data = deep_merge(run_size_defaults(env.num_envs), {"scorer": dict(preset.scorer)})
         data = _section(MaplConfig, defaults.overrides, given["mapl"], request.method_flags, data)
-        if data.get("fall_quantile", "auto") == "auto":
-            data["fall_quantile"] = fall_quantile_for(request.terrain)
         config.mapl = mapl_config_from_dict(data)
         if config.mapl.value_baseline == "potential":
             from mapl.rewards.value_baseline import CLASS_NAME as POTENTIAL_CRITIC  # torch and RSL-RL: only here

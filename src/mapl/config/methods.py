@@ -13,14 +13,9 @@ from typing import Any
 from mapl.errors import ConfigError, config_from_dict
 from mapl.trajectories.recorder import DEFAULT_HORIZON, DEFAULT_STATES
 
-#: Where a fall ends by default off the plane: sigma's 5% quantile over the buffer (docs/benchmarks.md, "What a
-#: fall is worth"); on the plane it slowed learning more than it helped (section 2e there), so a fall ends in 0.
+#: Where a fall ends by default: sigma's 5% quantile over the buffer, so that falling costs (docs/benchmarks.md,
+#: "What a fall is worth" and section 2f: on the plane too since per-head prompt inputs).
 AUTO_FALL_QUANTILE = 0.05
-
-
-def fall_quantile_for(terrain: str) -> str | None:
-    """What ``fall_quantile: auto`` means on ``terrain`` before the reward mode is known: off on the plane."""
-    return None if terrain == "plane" else "auto"
 
 
 @dataclass
@@ -68,7 +63,7 @@ class MaplConfig:
     terminal_potential: str = "zero"  # a fall ends in potential 0 (rewards/potential.py); "state": sigma(s_T)
     # a quantile q in [0, 1): with terminal_potential "zero", a fall ends in sigma's q-quantile over the buffer's
     # states instead of 0, so that falling costs (rewards/learned.py, LearnedReward.set_fall_potential); None: in 0;
-    # "auto": AUTO_FALL_QUANTILE off the plane where a fall ends in a potential (potential reward, terminal zero)
+    # "auto": AUTO_FALL_QUANTILE where a fall ends in a potential (potential reward, terminal zero)
     fall_quantile: float | str | None = field(default="auto", metadata={"checked_by_class": True})
     fall_quantile_from: int = 0  # PPO iterations during which a fall still ends in 0 (from the next swap: the quantile)
     # "prompt": each head reads only the features its objective's prompt shows the teacher (scoring/model.py,

@@ -172,7 +172,7 @@ mapl:
   privileged_critic: true
   value_baseline: potential
   terminal_potential: zero
-  fall_quantile: null
+  fall_quantile: 0.05
   fall_quantile_from: 0
   scorer_inputs: prompt
   scorer:
