@@ -19,9 +19,7 @@ import torch
 
 import mapl
 from mapl.config.methods import MaplConfig
-from mapl.methods.mapl import head_inputs
-from mapl.objectives.prompts import build_queries
-from mapl.objectives.spec import load_objectives
+from mapl.methods.mapl import head_inputs, queries_of
 from mapl.rewards.learned import LAMBDA_PRESETS, LearnedReward, resolve_lambdas
 from mapl.rewards.wrapper import RewardWrapper
 from mapl.scoring.model import PreferenceScorer, ScorerConfig
@@ -48,7 +46,7 @@ def main() -> None:
     rewards = {}
     inputs = None
     if args.inputs == "prompt":
-        inputs = head_inputs(build_queries(MaplConfig.query, load_objectives(MaplConfig().objectives)))
+        inputs = head_inputs(queries_of(MaplConfig()))
     for name, arch in sizes.items():
         scorer = PreferenceScorer(ScorerConfig(input_dim=STATE_DIM, head_inputs=inputs, **arch))
         scorer.normalise_heads(torch.randn(4096, STATE_DIM))

@@ -20,9 +20,7 @@ import numpy as np
 import torch
 
 from mapl.config.methods import MaplConfig
-from mapl.methods.mapl import head_inputs
-from mapl.objectives.prompts import build_queries
-from mapl.objectives.spec import load_objectives
+from mapl.methods.mapl import head_inputs, queries_of
 from mapl.scoring.model import PreferenceScorer, ScorerConfig
 from mapl.scoring.train import PairData, ScorerTrainConfig, train_scorer
 from mapl.sim.features import STATE_DIM
@@ -46,7 +44,7 @@ def main() -> None:
     y = np.repeat((f[:, 1] > f[:, 0]).astype(np.float32)[:, None], 3, axis=1)
     arch = {"embed_dim": 128, "ff_dim": 256} if args.cpu_preset else {}
     if args.inputs == "prompt":
-        arch["head_inputs"] = head_inputs(build_queries(MaplConfig.query, load_objectives(MaplConfig().objectives)))
+        arch["head_inputs"] = head_inputs(queries_of(MaplConfig()))
     model = PreferenceScorer(ScorerConfig(input_dim=STATE_DIM, **arch))
     start = time.perf_counter()
     result = train_scorer(model, PairData(x, y), ScorerTrainConfig(epochs=args.epochs, threads=args.threads))

@@ -366,8 +366,12 @@ def privileged_critic_width(config: RunConfig) -> int:
     cfg = config.mapl
     if cfg is None or not cfg.privileged_critic:
         return 0
-    objectives = load_objectives(cfg.objectives, cfg.objective_files, cfg.objective_params)
-    return critic_width(sum(len(q.outputs) for q in build_queries(cfg.query, objectives)))
+    return critic_width(sum(len(q.outputs) for q in queries_of(cfg)))
+
+
+def queries_of(cfg: MaplConfig) -> list[Query]:
+    """The prompts a MAPL config asks its teacher, in scorer-head order."""
+    return build_queries(cfg.query, load_objectives(cfg.objectives, cfg.objective_files, cfg.objective_params))
 
 
 def head_inputs(queries: list[Query]) -> list[list[int]]:
