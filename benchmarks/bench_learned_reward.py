@@ -2,6 +2,10 @@
 
     python benchmarks/bench_learned_reward.py --num-envs 1024 --steps 100
     python benchmarks/bench_learned_reward.py --inputs prompt   # each head reads its prompt's features (default)
+    python benchmarks/bench_learned_reward.py --reward-threads 1  # score on one thread, as before 2026-12-18d
+
+As in training, the step runs with torch on one thread (``Trainer``'s ``COLLECTION_THREADS``) and the learned
+reward scores on ``--reward-threads`` (a run's ``--threads``, 2 by default).
 
 The learned reward runs the scorer once per env per step (``score_states``) on the live state features. Two
 scorer sizes: the paper's (embedding 256, feed-forward 512) and the CPU preset's (128, 256). Interleaved
@@ -24,6 +28,7 @@ from mapl.rewards.learned import LAMBDA_PRESETS, LearnedReward, resolve_lambdas
 from mapl.rewards.wrapper import RewardWrapper
 from mapl.scoring.model import PreferenceScorer, ScorerConfig
 from mapl.sim.features import STATE_DIM
+from mapl.training.trainer import COLLECTION_THREADS
 
 
 def step_time(env, steps: int) -> float:
@@ -40,7 +45,9 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=100)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--inputs", choices=("all", "prompt"), default="all", help="mapl.scorer_inputs")
+    parser.add_argument("--reward-threads", type=int, default=2, help="torch threads while scoring")
     args = parser.parse_args()
+    torch.set_num_threads(COLLECTION_THREADS)
     env = RewardWrapper(mapl.make_vec_env("plane", args.num_envs, seed=0))
     sizes = {"paper (256/512)": {}, "cpu preset (128/256)": {"embed_dim": 128, "ff_dim": 256}}
     rewards = {}
@@ -51,7 +58,7 @@ def main() -> None:
         scorer = PreferenceScorer(ScorerConfig(input_dim=STATE_DIM, head_inputs=inputs, **arch))
         scorer.normalise_heads(torch.randn(4096, STATE_DIM))
         lam = resolve_lambdas(scorer.objectives, LAMBDA_PRESETS["plane"])
-        rewards[name] = LearnedReward(scorer, lam, args.num_envs, interval=10)
+        rewards[name] = LearnedReward(scorer, lam, args.num_envs, interval=10, threads=args.reward_threads)
     step_time(env, 10)
     times: dict[str, list[float]] = {"expert": [], **{k: [] for k in rewards}}
     for _ in range(args.repeats):
@@ -61,7 +68,12 @@ def main() -> None:
             env.reward = reward
             times[name].append(step_time(env, args.steps))
     base = float(np.median(times["expert"]))
-    out = {"num_envs": args.num_envs, "inputs": args.inputs, "expert_step_ms": round(base * 1e3, 2)}
+    out = {
+        "num_envs": args.num_envs,
+        "inputs": args.inputs,
+        "reward_threads": args.reward_threads,
+        "expert_step_ms": round(base * 1e3, 2),
+    }
     for name in rewards:
         t = float(np.median(times[name]))
         out[name] = {"step_ms": round(t * 1e3, 2), "added_percent": round(100 * (t - base) / base, 1)}

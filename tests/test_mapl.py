@@ -69,7 +69,12 @@ def test_mapl_run_schedules_scorer_updates_and_resumes(tmp_path):
     assert main(["train", "--resume", "--iterations", "3", "--out", str(run), "--no-progress"]) == 0
     assert logged_iterations(run) == [0, 1, 2, 3, 4, 5]  # learn() called again: no duplicate numbers
     state = json.loads((run / "mapl_state.json").read_text())
-    assert state["round"] == 3 and state["last_update_iteration"] == 5  # updates after iterations 3 and 5
+    # an update after iteration 3; the one due after 5, the last, waits for the next resume
+    assert state["round"] == 2 and state["last_update_iteration"] == 3
+    assert label_count(run)["pairs"] == 40 + 20 + 20
+    assert main(["train", "--resume", "--iterations", "1", "--out", str(run), "--no-progress"]) == 0
+    state = json.loads((run / "mapl_state.json").read_text())
+    assert state["round"] == 3 and state["last_update_iteration"] == 5 and logged_iterations(run)[-1] == 6
     assert label_count(run)["pairs"] == 40 + 20 + 20 + 20
     cfg = (run / "config.yaml").read_text()
     assert "teacher" in cfg and "api_key" not in cfg.lower()
@@ -137,7 +142,7 @@ def test_a_fall_quantile_run_sets_the_fall_potential_from_its_buffer_and_again_o
     resumed = tmp_path / "resumed"
     later = [*TINY, "--set", "mapl.fall_quantile=0.1", "--set", "mapl.fall_quantile_from=1"]
     assert main(["train", "--iterations", "1", "--out", str(resumed), *later]) == 0
-    assert main(["train", "--resume", "--iterations", "1", "--out", str(resumed), "--no-progress"]) == 0
+    assert main(["train", "--resume", "--iterations", "2", "--out", str(resumed), "--no-progress"]) == 0
     assert [level < 0 for _, level in levels] == [False, False, True]  # a resume keeps the installed scorer's 0
 
 

@@ -61,3 +61,28 @@ def test_a_privileged_critic_sees_what_the_reward_is_computed_from_and_the_actor
     flag = reward.critic_inputs(np.array([True, False, False, False]))
     assert (flag[0, :-1] == 0).all() and flag[0, -1] == 1.0  # a reset env: its scores describe the old episode
     env.close()
+
+
+def test_the_learned_reward_scores_on_its_own_threads_and_gives_the_same_potential():
+    from mapl.rewards.learned import LearnedReward
+    from mapl.scoring.model import PreferenceScorer, ScorerConfig
+    from mapl.sim.features import STATE_DIM
+
+    scorer = PreferenceScorer(ScorerConfig(input_dim=STATE_DIM, embed_dim=16, ff_dim=32))
+    lambdas = np.array([1.0, 0.5, 0.1], np.float32)
+    states = np.random.default_rng(0).normal(size=(64, STATE_DIM)).astype(np.float32)
+    seen = []
+    original = torch.set_num_threads
+
+    def record(n):
+        seen.append(n)
+        original(n)
+
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads = record
+        one, two = (LearnedReward(scorer, lambdas, 64, interval=10, threads=n).potential(states) for n in (1, 2))
+    finally:
+        torch.set_num_threads = original
+    assert seen == [1, before, 2, before]  # each call on its threads, then back to the caller's setting
+    np.testing.assert_allclose(one, two, rtol=1e-5, atol=1e-6)

@@ -1,9 +1,9 @@
 """``mapl demo``: a short MAPL run on the plane that shows what it learned.
 
-It trains MAPL with its shipped defaults and the offline rule teacher (a scripted stand-in for an LLM), then
-writes a learning-curve PNG and two clips, the initial policy and the trained one, and prints linear
-tracking and base height before and after. Rerunning it on the same folder continues an interrupted run
-instead of starting over.
+It trains MAPL with the offline rule teacher (a scripted stand-in for an LLM) and its shipped defaults but two
+(``DEMO_SETTINGS``), then writes a learning-curve PNG and two clips, the initial policy and the trained one, and
+prints linear tracking and base height before and after. Rerunning it on the same folder continues an
+interrupted run instead of starting over.
 """
 
 from __future__ import annotations
@@ -17,7 +17,11 @@ from mapl.errors import MaplError
 from mapl.run_folder import RunFolder
 
 DEFAULT_OUT = "runs/demo-mapl"
-DEFAULT_ITERATIONS = 150
+DEFAULT_ITERATIONS = 120
+# A fall ends in potential 0, not in sigma's 5% quantile: the robots walk in half the env steps (tracking 0.7 after
+# about 100 iterations instead of 180), at the price of more falls (docs/benchmarks.md, section 2f). The demo runs
+# alone, so its scorer rounds train on both cores.
+DEMO_SETTINGS = ("mapl.fall_quantile=null", "mapl.scorer_train.threads=2")
 LAST = 10  # iterations averaged for "after"
 SHOWN = (("lin_vel_tracking", "linear velocity tracking (0-1)"), ("base_height", "base height (m)"))
 
@@ -61,8 +65,9 @@ def _train_args(args: argparse.Namespace, out: Path, resume: bool, iterations: i
     if resume:
         return ["train", "--resume", *common]
     size = ["--num-envs", str(args.num_envs)] if args.num_envs else []
+    settings = [arg for setting in DEMO_SETTINGS for arg in ("--set", setting)]
     return ["train", "--method", "mapl", "--terrain", "plane", "--teacher", "rules", "--seed", str(args.seed),
-            *size, *common]  # fmt: skip
+            *size, *settings, *common]  # fmt: skip
 
 
 def _clips(main, args: argparse.Namespace, out: Path) -> dict[str, Path]:
@@ -101,7 +106,7 @@ def _summary(run: Path, curve: Path, clips: dict[str, Path], seconds: float) -> 
         "",
         f"== mapl demo: MAPL on the plane, {len(rows)} PPO iterations, {int(float(rows[-1]['env_steps'])):,} "
         "env steps ==",
-        "   (labels from the rule teacher, a scripted stand-in for an LLM)",
+        "   (labels from the rule teacher, a scripted stand-in for an LLM; " + ", ".join(DEMO_SETTINGS) + ")",
         f"{'':34s}{'before':>8s}{'after':>8s}",
     ]
     for key, title in SHOWN:

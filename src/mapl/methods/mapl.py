@@ -127,7 +127,8 @@ class MaplLoop:
             self._steps += 1
 
     def train(self, iterations: int, show_progress: bool = True) -> dict[str, float]:
-        """Steps 2 and 3 of Algorithm 1 for ``iterations`` PPO iterations: a new round after every T_P-th."""
+        """Steps 2 and 3 of Algorithm 1 for ``iterations`` PPO iterations: a new round after every T_P-th but the
+        last (its labels and fit would train no policy; ``--resume`` runs it first)."""
         trainer = self.trainer
         end = trainer.next_iteration + iterations
         metrics: dict[str, float] = {}
@@ -136,7 +137,8 @@ class MaplLoop:
             while trainer.next_iteration < end:
                 block = min(self._next_round_after(trainer.next_iteration), end) - trainer.next_iteration
                 metrics = trainer.train(block) or metrics  # PPO on the installed reward
-                self._round_if_due()
+                if trainer.next_iteration < end:  # a round after the last iteration waits for a resume to use it
+                    self._round_if_due()
         return metrics
 
     def _next_round_after(self, done: int) -> int:
@@ -280,7 +282,8 @@ class MaplLoop:
             cfg = self.cfg
             self.reward = LearnedReward(self.scorer, self.lambdas, self.env.num_envs, interval, cfg.reward_mode,
                                         cfg.reward_scale, cfg.terminal_potential, boundary, gamma,
-                                        cfg.normalise_heads, cfg.reward_offset)  # fmt: skip
+                                        cfg.normalise_heads, cfg.reward_offset,
+                                        threads=self.trainer.update_threads)  # fmt: skip
             self.env.reward = self.reward
             if self.cfg.privileged_critic:
                 self.env.critic_inputs = self.reward.critic_inputs

@@ -26,6 +26,7 @@ import torch
 from mapl.errors import ConfigError
 from mapl.rewards.potential import PotentialDifference
 from mapl.scoring.model import PreferenceScorer
+from mapl.scoring.train import torch_threads
 from mapl.sim.features import STATE_DIM, LiveStateFeatures
 
 #: The paper's aggregation weights (velocity, stability, smoothness).
@@ -67,6 +68,7 @@ class LearnedReward:
         gamma: float = 0.99,
         normalise: bool = True,
         offset: float = 0.0,
+        threads: int = 0,
     ):
         if mode not in ("potential", "score"):
             raise ConfigError(f"learned reward mode must be 'potential' or 'score', got {mode!r}")
@@ -79,6 +81,9 @@ class LearnedReward:
         self.scale = scale
         self.normalise = normalise
         self.offset = offset
+        # torch threads while scoring (0: as set): the env's rollout threads are idle by then, so a run on two
+        # cores scores on both even though collection's policy forward pass runs on one
+        self.threads = int(threads)
         self.features = LiveStateFeatures(num_envs, interval)
         self.difference = PotentialDifference(num_envs, boundary, gamma)
         self.last_heads = np.zeros((num_envs, len(lambdas)), dtype=np.float32)
@@ -134,7 +139,7 @@ class LearnedReward:
 
     def potential(self, states: np.ndarray) -> np.ndarray:
         """sigma(s) (N,) and the normalised per-head scores (N, K) for state vectors (N, D)."""
-        with torch.inference_mode():
+        with torch.inference_mode(), torch_threads(self.threads):
             inputs = torch.from_numpy(states)
             heads = self.heads(inputs)
             if self.previous is not None:  # a blended swap: new weight rises from 1/n to 1
