@@ -141,3 +141,24 @@ def test_the_same_grid_runs_as_ray_tasks_on_a_local_instance(tmp_path):
     manifest = json.loads((runs / "sweep.json").read_text())
     assert [r["status"] for r in manifest["runs"]] == ["done"]
     assert completed_iterations(runs / "plane/expert/s0") == 2
+
+
+def test_two_sweeps_of_one_grid_merge_their_results_into_one_manifest(tmp_path):
+    """``mapl sweep --only A`` and ``--only B`` side by side: sweep.json keeps both, and no write collides."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from mapl.sweep import runner
+
+    grid = load_grid(tiny_grid(tmp_path), runs_dir=tmp_path / "runs")
+    grid.runs_dir.mkdir()
+    specs = grid.runs[:2]
+
+    def sweep(spec):
+        for i in range(40):
+            runner._write_manifest(grid, [spec], [{"run_id": spec.run_id, "status": "done", "step": i}], "")
+
+    with ThreadPoolExecutor(2) as pool:
+        list(pool.map(sweep, specs))  # re-raises a collision's FileNotFoundError
+    runs = {r["run_id"]: r for r in json.loads((grid.runs_dir / "sweep.json").read_text())["runs"]}
+    assert [runs[s.run_id]["step"] for s in specs] == [39, 39]
+    assert not list(grid.runs_dir.glob("*.tmp"))

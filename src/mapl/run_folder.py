@@ -7,6 +7,7 @@ write the others (``methods/mapl.py``, ``methods/llm_reward.py``, ``eval/accurac
 from __future__ import annotations
 
 import os
+import tempfile
 from pathlib import Path
 
 
@@ -59,6 +60,13 @@ class RunFolder:
 def write_atomic(path: str | os.PathLike, text: str) -> None:
     """Replace ``path`` with ``text``: written beside it, then renamed over it (a crash leaves the old file)."""
     path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    # a name of its own, so that two processes replacing the same file never rename each other's half-written one
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as fh:
+            fh.write(text)
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise

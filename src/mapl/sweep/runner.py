@@ -10,6 +10,7 @@ cluster (``ray_address``); in both cases the run folders must be on a filesystem
 from __future__ import annotations
 
 import csv
+import fcntl
 import json
 import os
 import shlex
@@ -22,7 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from mapl.errors import ConfigError, MaplError
-from mapl.run_folder import RunFolder
+from mapl.run_folder import RunFolder, write_atomic
 from mapl.sweep.grid import Grid, RunSpec
 
 MAPL = [sys.executable, "-m", "mapl.cli"]
@@ -212,6 +213,13 @@ def _run_ray(grid: Grid, tasks, threads: int, address: str, progress: bool) -> l
 
 
 def _write_manifest(grid: Grid, runs: list[RunSpec], results: list[dict[str, Any]], command: str) -> None:
+    """Merge ``runs`` and ``results`` into sweep.json; two sweeps of one grid (``--only``) take turns."""
+    with open(grid.runs_dir / (SWEEP_FILE + ".lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        _merge_manifest(grid, runs, results, command)
+
+
+def _merge_manifest(grid: Grid, runs: list[RunSpec], results: list[dict[str, Any]], command: str) -> None:
     path = grid.runs_dir / SWEEP_FILE
     old = {}
     if path.is_file():
@@ -239,9 +247,7 @@ def _write_manifest(grid: Grid, runs: list[RunSpec], results: list[dict[str, Any
         "experiments": grid.experiments,
         "runs": list(entries.values()),
     }
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(manifest, indent=2))
-    tmp.replace(path)
+    write_atomic(path, json.dumps(manifest, indent=2))
 
 
 def failed(results: list[dict[str, Any]]) -> list[dict[str, Any]]:
