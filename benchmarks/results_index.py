@@ -68,6 +68,7 @@ def summarise(
         "steps_to_0.7": float(np.nanmean(reach)) if not np.isnan(reach).all() else float("nan"),
         "reached_0.7": int(np.sum(~np.isnan(reach))),
         "base_height": float(np.mean([m["base_height"][-window:].mean() for m in runs])),
+        "wall_clock_min": float(np.mean([m["wall_time_s"][-1] if "wall_time_s" in m else np.nan for m in runs])) / 60,
     }
     for it in at:
         values = [m[key][max(0, it - 9) : it + 1].mean() for m in runs if len(m[key]) > it]
@@ -76,6 +77,12 @@ def summarise(
         if all(name in m and not np.isnan(m[name]).all() for m in runs):
             out[f"mean_{name}"] = float(np.mean([np.nanmean(m[name]) for m in runs]))
     return out
+
+
+def cut_at(run: dict[str, np.ndarray], env_steps: float) -> dict[str, np.ndarray]:
+    """The iterations of ``run`` up to ``env_steps``."""
+    keep = run["env_steps"] <= env_steps
+    return {key: values[keep] for key, values in run.items()}
 
 
 def grouped(rows: list[dict[str, str]], terrain: str) -> dict[tuple[str, str], list[dict[str, np.ndarray]]]:
@@ -131,7 +138,7 @@ def plot_fig6(groups, terrain: str, pairs: list[str], out: Path) -> None:
 def markdown(table: dict[str, dict], at: list[int]) -> str:
     """One row per METHOD:SETTING; a run shorter than the budget shows its last iterations as "partial"."""
     head = ["method:setting", "seeds", *[f"at {it}" for it in at], "last 20 (mean +- s.e.)", "x expert",
-            "env steps to 0.7", "critic expl. var."]  # fmt: skip
+            "env steps to 0.7", "critic expl. var.", "wall clock (min, as run)"]  # fmt: skip
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     full = max(row["env_steps"] for row in table.values())
     for name, row in table.items():
@@ -143,7 +150,7 @@ def markdown(table: dict[str, dict], at: list[int]) -> str:
             reach = f"{row['steps_to_0.7'] / 1e6:.1f} M ({row['reached_0.7']}/{row['seeds']})"
         cells = [name, str(row["seeds"]), *[_num(row.get(f"at_{it}")) for it in at], last,
                  _num(row["ratio_to_expert"], 2) if row["env_steps"] == full else "-", reach,
-                 _num(row.get("mean_explained_variance"), 2)]  # fmt: skip
+                 _num(row.get("mean_explained_variance"), 2), _num(row["wall_clock_min"], 0)]  # fmt: skip
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -181,6 +188,8 @@ def main() -> None:
     parser.add_argument("--terrain", default="plane")
     parser.add_argument("--rows", nargs="*", default=None, help="METHOD:SETTING to show (default: all)")
     parser.add_argument("--window", type=int, default=20)
+    parser.add_argument("--budget", type=float, default=None,
+                        help="env steps each run is cut at (default: the expert's default runs' budget)")  # fmt: skip
     parser.add_argument("--at", type=int, nargs="*", default=[], help="also the mean of the 10 iterations ending here")
     parser.add_argument("--markdown", action="store_true", help="a Markdown table instead of JSON")
     parser.add_argument("--fig6", type=Path, default=None)
@@ -193,6 +202,9 @@ def main() -> None:
             print(json.dumps(add_run(run, args.setting)))
         return
     groups = grouped(read_index(), args.terrain)
+    budget = args.budget or max((m["env_steps"][-1] for m in groups.get(("expert", "default"), [])), default=None)
+    if budget:  # equal env steps: a run resumed past the budget is compared at it
+        groups = {key: [cut_at(m, budget) for m in runs] for key, runs in groups.items()}
     keys = [tuple(r.split(":", 1)) for r in args.rows] if args.rows else sorted(groups)
     table = {
         f"{m}:{s}": summarise(groups[(m, s)], args.terrain, args.window, at=tuple(args.at))
