@@ -84,3 +84,16 @@ def test_report_names_the_runs_short_of_their_budget(sweep_dir, tmp_path):
 def test_report_refuses_a_folder_without_a_sweep(tmp_path, capsys):
     assert main(["report", str(tmp_path)]) == 2
     assert "run `mapl sweep GRID" in capsys.readouterr().err
+
+
+def test_a_run_resumed_past_its_budget_is_read_up_to_it(sweep_dir):
+    from mapl.report.figures import SweepRuns
+
+    manifest = json.loads((sweep_dir / "sweep.json").read_text())
+    for entry in manifest["runs"]:
+        if entry["run_id"] == "plane/expert/s0":
+            entry["iterations"] = 1  # it ran 2
+    runs = SweepRuns(sweep_dir, manifest)
+    metrics = {r.run_id: runs.metrics(r) for r in runs.select(terrain="plane", method="expert")}
+    assert metrics["plane/expert/s0"]["iteration"].tolist() == [0.0]
+    assert len(runs.metrics(runs.select(method="mapl", terrain="plane")[0])["iteration"]) == 2

@@ -32,6 +32,7 @@ class Run:
     seed: int
     variant: str
     path: Path
+    budget: int | None = None  # PPO iterations its experiment runs to
 
     @property
     def group(self) -> str:
@@ -50,8 +51,10 @@ class SweepRuns:
                 continue
             path = self.runs_dir / entry["run_id"]
             if RunFolder(path).metrics.is_file():
+                budget = entry.get("iterations", manifest.get("iterations"))
+                budget = budget if isinstance(budget, int) else None
                 self.runs.append(Run(entry["run_id"], entry["method"], entry["terrain"], int(entry["seed"]),
-                                     entry.get("variant", ""), path))  # fmt: skip
+                                     entry.get("variant", ""), path, budget))  # fmt: skip
         self._metrics: dict[str, dict[str, np.ndarray]] = {}
         last = [self.metrics(r)["env_steps"][-1] for r in self.runs if len(self.metrics(r).get("env_steps", []))]
         # env steps are plotted in millions, or in thousands for short runs
@@ -68,8 +71,13 @@ class SweepRuns:
         return [r for r in self.runs if keep(r)]
 
     def metrics(self, run: Run) -> dict[str, np.ndarray]:
+        """The run's metrics up to its budget: a run resumed past it is compared at equal env steps."""
         if run.run_id not in self._metrics:
-            self._metrics[run.run_id] = read_metrics(run.path)
+            metrics = read_metrics(run.path)
+            if run.budget is not None and "iteration" in metrics:
+                keep = metrics["iteration"] < run.budget
+                metrics = {key: values[keep] for key, values in metrics.items()}
+            self._metrics[run.run_id] = metrics
         return self._metrics[run.run_id]
 
     def evaluation(self, run: Run) -> dict[str, Any] | None:
