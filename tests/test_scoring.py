@@ -189,6 +189,23 @@ def test_potential_difference_telescopes_and_is_zero_across_resets():
     np.testing.assert_allclose(r, score_mode.last_sigma)  # the ablation: sigma(s_t) itself
 
 
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+def test_the_learned_reward_on_a_gpu_gives_the_cpu_rewards_and_leaves_the_loop_scorer_on_the_cpu():
+    rng = np.random.default_rng(2)
+    model = PreferenceScorer(ScorerConfig(**SMALL)).eval()
+    lambdas = np.array([1.5, 1.0, 0.1], np.float32)
+    on_cpu = LearnedReward(model, lambdas, num_envs=3, interval=3, terminal_potential="zero")
+    on_gpu = LearnedReward(model, lambdas, num_envs=3, interval=3, terminal_potential="zero", device="cuda")
+    for t in (1, 2, 3):
+        record = fake_record(3, np.array([t, t, t]), rng)
+        expected = on_cpu(FakeEnv({k: v.copy() for k, v in record.items()}))
+        np.testing.assert_allclose(on_gpu(FakeEnv(record)), expected, rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(on_gpu.critic_inputs(np.array([False, True, False])),
+                               on_cpu.critic_inputs(np.array([False, True, False])), rtol=1e-4, atol=1e-5)  # fmt: skip
+    assert next(model.parameters()).device.type == "cpu"
+    assert next(on_gpu.scorer.parameters()).device.type == "cuda"
+
+
 def fall_and_time_out_records(rng) -> list[dict]:
     """Three steps of two envs: env 0 falls on step 3, env 1 times out there."""
     records = [fake_record(2, np.array([t, t]), rng) for t in (1, 2, 3)]

@@ -283,7 +283,7 @@ class MaplLoop:
             self.reward = LearnedReward(self.scorer, self.lambdas, self.env.num_envs, interval, cfg.reward_mode,
                                         cfg.reward_scale, cfg.terminal_potential, boundary, gamma,
                                         cfg.normalise_heads, cfg.reward_offset,
-                                        threads=self.trainer.update_threads)  # fmt: skip
+                                        threads=self.trainer.update_threads, device=self.env.device)  # fmt: skip
             self.env.reward = self.reward
             if self.cfg.privileged_critic:
                 self.env.critic_inputs = self.reward.critic_inputs

@@ -13,11 +13,13 @@ a constant, which the score mode then pays every step), a constant ``offset`` ad
 blended swap (``swap_scorer(..., blend_steps=n)``: sigma moves from the old scorer's to the new one's over n steps
 instead of jumping).
 
-The reward replaces the env's reward completely; the env still computes and logs the expert terms.
+The reward replaces the env's reward completely; the env still computes and logs the expert terms. With a GPU
+``device`` the scorer runs there, on its own copy: the state vectors go over and sigma comes back each step.
 """
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Mapping, Sequence
 
 import numpy as np
@@ -69,14 +71,16 @@ class LearnedReward:
         normalise: bool = True,
         offset: float = 0.0,
         threads: int = 0,
+        device: str | torch.device = "cpu",
     ):
         if mode not in ("potential", "score"):
             raise ConfigError(f"learned reward mode must be 'potential' or 'score', got {mode!r}")
         if terminal_potential not in ("state", "zero"):
             raise ConfigError(f"terminal potential must be 'state' or 'zero', got {terminal_potential!r}")
         self.terminal_potential = terminal_potential
-        self.scorer = scorer.eval()
-        self.lambdas = torch.as_tensor(lambdas, dtype=torch.float32)
+        self.device = torch.device(device)
+        self.scorer = self._placed(scorer)
+        self.lambdas = torch.as_tensor(lambdas, dtype=torch.float32, device=self.device)
         self.mode = mode
         self.scale = scale
         self.normalise = normalise
@@ -107,7 +111,14 @@ class LearnedReward:
         else:
             self.previous, self.blend_left = None, 0
             self.difference.restart()
-        self.scorer = scorer.eval()
+        self.scorer = self._placed(scorer)
+
+    def _placed(self, scorer: PreferenceScorer) -> PreferenceScorer:
+        """``scorer`` in eval mode on this reward's device: itself on the CPU, else a copy (the loop keeps
+        training the original on the CPU)."""
+        if self.device.type == "cpu":
+            return scorer.eval()
+        return copy.deepcopy(scorer).to(self.device).eval()
 
     def heads(self, states: torch.Tensor, scorer: PreferenceScorer | None = None) -> torch.Tensor:
         """Per-head scores (N, K) of ``scorer`` (the installed one by default), z-scored unless raw heads."""
@@ -134,13 +145,13 @@ class LearnedReward:
 
     def _sigma_quantile(self, states: np.ndarray, quantile: float) -> float:
         with torch.inference_mode():
-            heads = self.heads(torch.from_numpy(states))
+            heads = self.heads(torch.from_numpy(states).to(self.device))
             return float(torch.quantile((heads @ self.lambdas).double(), quantile))
 
     def potential(self, states: np.ndarray) -> np.ndarray:
         """sigma(s) (N,) and the normalised per-head scores (N, K) for state vectors (N, D)."""
         with torch.inference_mode(), torch_threads(self.threads):
-            inputs = torch.from_numpy(states)
+            inputs = torch.from_numpy(states).to(self.device)
             heads = self.heads(inputs)
             if self.previous is not None:  # a blended swap: new weight rises from 1/n to 1
                 weight = 1.0 - (self.blend_left - 1) / self.blend_steps
@@ -148,8 +159,8 @@ class LearnedReward:
                 self.blend_left -= 1
                 if self.blend_left == 0:
                     self.previous = None
-            sigma = (heads @ self.lambdas).numpy().astype(np.float64)
-        self.last_heads = heads.numpy()
+            sigma = (heads @ self.lambdas).cpu().numpy().astype(np.float64)
+        self.last_heads = heads.cpu().numpy()
         return sigma if self.floor is None else np.maximum(sigma - self.floor, 0.0)
 
     def __call__(self, env) -> np.ndarray:
@@ -172,7 +183,7 @@ class LearnedReward:
         normalised head scores, sigma and a reset flag (N, critic_width(K)). An env that has just been reset
         observes a new state the scores do not describe: zeros, flag 1 (potential 0, as ``boundary="critic"``
         assumes). Call after ``__call__`` in the same step: ``last_states`` is the feature buffer it reuses."""
-        mean, std = self.scorer.feature_mean.numpy(), self.scorer.feature_std.numpy()
+        mean, std = self.scorer.feature_mean.cpu().numpy(), self.scorer.feature_std.cpu().numpy()
         columns = np.concatenate(
             [(self.last_states - mean) / std, self.last_heads, self.last_sigma[:, None], np.zeros((len(dones), 1))],
             axis=1,
