@@ -16,7 +16,7 @@ import argparse
 import json
 
 import numpy as np
-from results_index import ROOT, cut_at, metric, read_csv, read_index
+from results_index import ROOT, _num, cut_at, read_csv, read_index, summarise
 
 TERRAINS = ("plane", "waves", "stairs", "obstacles")
 
@@ -29,13 +29,11 @@ def cell(rows: list[dict[str, str]], window: int, budget: float | None) -> dict 
     runs = [read_csv(ROOT / r["csv"]) for r in rows]
     if budget:
         runs = [cut_at(m, budget) for m in runs]
-    finals = np.array([m[metric(terrain)][-window:].mean() for m in runs])
+    summary = summarise(runs, terrain, window)
     evals = [json.loads(p.read_text()) for r in rows if (p := (ROOT / r["csv"]).parent / "eval.json").is_file()]
     out = {
-        "seeds": len(runs),
-        "env_steps": int(min(m["env_steps"][-1] for m in runs)),
-        "tracking": float(finals.mean()),
-        "se": float(finals.std(ddof=1) / np.sqrt(len(finals))) if len(finals) > 1 else float("nan"),
+        **{key: summary[key] for key in ("seeds", "env_steps", "tracking")},
+        "se": summary["tracking_se"],
         "level": _mean_last(runs, "terrain_level", window),
         "falls_per_min": _mean_last(runs, "falls_per_min", window),
         "evaluated": len(evals),
@@ -65,7 +63,7 @@ def table(names: list[str], window: int) -> dict[str, dict[str, dict | None]]:
         expert = _rows(index, terrain, "expert:default")
         budget = max((read_csv(ROOT / r["csv"])["env_steps"][-1] for r in expert), default=None)
         cells = {name: cell(r, window, budget) for name, r in rows.items()}
-        reference = cell(expert, window, budget)
+        reference = cells["expert:default"] if "expert:default" in cells else cell(expert, window, budget)
         for c in cells.values():
             if c is not None:
                 full = reference is not None and c["env_steps"] >= reference["env_steps"]
@@ -103,10 +101,6 @@ def markdown(result: dict[str, dict[str, dict | None]]) -> str:
                       level, _num(c["falls_per_min"], 1), error, levels]  # fmt: skip
             lines.append("| " + " | ".join(cells_) + " |")
     return "\n".join(lines)
-
-
-def _num(value: float | None, digits: int) -> str:
-    return "-" if value is None or np.isnan(value) else f"{value:.{digits}f}"
 
 
 def main() -> None:
