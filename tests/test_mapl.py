@@ -86,6 +86,21 @@ def test_mapl_run_schedules_scorer_updates_and_resumes(tmp_path):
     assert all(float(r["explained_variance"]) <= 1 and float(r["value_loss"]) >= 0 for r in rows)
 
 
+def metrics_without_wall_clock(run):
+    with (run / "metrics.csv").open() as fh:
+        return [{k: v for k, v in row.items() if k != "wall_time_s"} for row in csv.DictReader(fh)]
+
+
+def test_the_same_seed_gives_the_same_run_to_the_last_digit(tmp_path):
+    a, b = tmp_path / "a", tmp_path / "b"
+    for run in (a, b):
+        assert main(["train", "--iterations", "3", "--out", str(run), *TINY]) == 0
+    assert metrics_without_wall_clock(a) == metrics_without_wall_clock(b)
+    for name, key in (("latest.pt", "actor_state_dict"), ("latest.pt", "critic_state_dict"), ("scorer.pt", "state_dict")):
+        first, second = (torch.load(run / "checkpoints" / name, weights_only=True)[key] for run in (a, b))
+        assert first.keys() == second.keys() and all(torch.equal(first[k], second[k]) for k in first), key
+
+
 def test_a_privileged_critic_run_trains_resumes_and_evaluates_on_a_bare_env(tmp_path):
     run = tmp_path / "priv"
     flags = [*TINY, "--set", "mapl.privileged_critic=true", "--reward-mode", "potential"]
