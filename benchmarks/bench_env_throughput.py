@@ -3,8 +3,11 @@
     python benchmarks/bench_env_throughput.py --num-envs 1024 --steps 200
 
 Raw: one Rollout call per policy step over preallocated arrays (the physics alone). Env: LocomotionEnv.step
-with random actions (physics + observations, rewards, terminations, resets, commands, tensors). Also prints
-the peak resident memory of the process.
+with random actions (physics + observations, rewards, terminations, resets, commands, tensors). Host only: the
+same env steps with the physics replaced by a stand-in that hands back the states and sensors of one real step
+(clock advanced), so what is timed is everything the env does besides the physics, on the host in numpy: the rate
+no physics backend can exceed while that arithmetic stays on the host (the Warp backend's ceiling on a GPU). Also
+prints the peak resident memory of the process.
 """
 
 from __future__ import annotations
@@ -18,6 +21,8 @@ import numpy as np
 import torch
 
 import mapl
+from mapl.sim.locomotion import ROLLOUT_CLOCK
+from mapl.sim.physics import ST_TIME
 
 
 def raw_rollout_rate(env, steps: int) -> float:
@@ -53,6 +58,28 @@ def env_rate(env, steps: int) -> float:
     return steps * env.num_envs / (time.perf_counter() - start)
 
 
+def host_only_rate(env, steps: int) -> float:
+    """Policy steps/s of ``env.step`` when the physics costs nothing: each call returns one real step's states and
+    sensors with the clock advanced, so no env faults and the robots stay where that step left them."""
+    physics = env.physics
+    state, sensor = physics.step(env.state, env.ctrl)
+    state, sensor = state.copy(), sensor.copy()
+    state[:, ST_TIME] = ROLLOUT_CLOCK + env.cfg.physics.decimation * env.cfg.physics.sim_dt
+
+    class StandIn:
+        def step(self, _state, _ctrl):
+            return state.copy(), sensor.copy()
+
+    env.physics, faults = StandIn(), env.fault_count
+    try:
+        rate = env_rate(env, steps)
+    finally:
+        env.physics = physics
+    if env.fault_count != faults:
+        raise RuntimeError("the stand-in physics made the env fault: the host-only figure would time resets")
+    return rate
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--num-envs", type=int, default=1024)
@@ -62,17 +89,20 @@ def main() -> None:
     args = parser.parse_args()
     env = mapl.make_vec_env(args.terrain, args.num_envs, seed=0)
     env_rate(env, 20)  # warm up
-    raws, envs = [], []
-    for _ in range(args.repeats):  # interleaved, so background load hits both alike
+    raws, envs, hosts = [], [], []
+    for _ in range(args.repeats):  # interleaved, so background load hits all alike
         raws.append(raw_rollout_rate(env, args.steps))
         envs.append(env_rate(env, args.steps))
-    raw, full = float(np.median(raws)), float(np.median(envs))
+        hosts.append(host_only_rate(env, args.steps))
+    raw, full, host = float(np.median(raws)), float(np.median(envs)), float(np.median(hosts))
     result = {
         "terrain": args.terrain,
         "num_envs": args.num_envs,
         "raw_rollout_steps_per_s": round(raw),
         "env_steps_per_s": round(full),
         "ratio": round(full / raw, 3),
+        "host_only_steps_per_s": round(host),
+        "host_ms_per_step": round(1000 * args.num_envs / host, 2),
         "peak_rss_mib": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024),
         "faults": env.fault_count,
     }
