@@ -96,7 +96,8 @@ def test_the_same_seed_gives_the_same_run_to_the_last_digit(tmp_path):
     for run in (a, b):
         assert main(["train", "--iterations", "3", "--out", str(run), *TINY]) == 0
     assert metrics_without_wall_clock(a) == metrics_without_wall_clock(b)
-    for name, key in (("latest.pt", "actor_state_dict"), ("latest.pt", "critic_state_dict"), ("scorer.pt", "state_dict")):
+    saved = (("latest.pt", "actor_state_dict"), ("latest.pt", "critic_state_dict"), ("scorer.pt", "state_dict"))
+    for name, key in saved:
         first, second = (torch.load(run / "checkpoints" / name, weights_only=True)[key] for run in (a, b))
         assert first.keys() == second.keys() and all(torch.equal(first[k], second[k]) for k in first), key
 
