@@ -50,6 +50,26 @@ def test_train_writes_checkpoint_and_resume_continues(tmp_path, capsys):
     assert result["velocity_error"][0]["command"] == 0.5
 
 
+def test_a_resumed_run_spreads_its_episode_lengths_as_a_new_one_does(tmp_path, monkeypatch):
+    from rsl_rl.runners import OnPolicyRunner
+
+    spread, lengths = [], []
+    original = OnPolicyRunner.learn
+
+    def spy(self, num_learning_iterations, init_at_random_ep_len=False):
+        spread.append(init_at_random_ep_len)
+        original(self, num_learning_iterations, init_at_random_ep_len)
+        lengths.append(self.env.episode_length_buf.clone())
+
+    monkeypatch.setattr(OnPolicyRunner, "learn", spy)
+    run = tmp_path / "run"
+    assert main(["train", "--iterations", "1", "--out", str(run), *SMALL]) == 0
+    assert main(["train", "--resume", "--iterations", "1", "--out", str(run), "--no-progress"]) == 0
+    assert spread == [True, True]
+    # a resume resets every env: without the spread all 32 would share one episode length (8 steps in)
+    assert len(set(lengths[1].tolist())) > 8
+
+
 def test_train_on_uneven_terrain_logs_curriculum(tmp_path):
     run = tmp_path / "stairs"
     args = [

@@ -136,6 +136,7 @@ class Trainer:
         if resume:
             self._resume()
         self._learning = False
+        self._learned = False  # has this process run learn() yet
         self._updates = 0
         self._faults_at_iter_start = env.fault_count
         self.progress: tqdm | None = None
@@ -220,11 +221,13 @@ class Trainer:
         if self._t0 is None:
             self._t0 = time.time()
         log_path = self.folder.train_log
-        fresh = self._learn_start == 0
-        self._learning = True
+        # the first learn() of a process, fresh or resumed, meets episodes that all started together (a resume
+        # resets every env): spread their lengths as RSL-RL does, or every env times out at the same step
+        spread = not self._learned
+        self._learning = self._learned = True
         try:
             with log_path.open("a") as log, contextlib.redirect_stdout(log), torch_threads(COLLECTION_THREADS):
-                self.runner.learn(num_iterations, init_at_random_ep_len=fresh)
+                self.runner.learn(num_iterations, init_at_random_ep_len=spread)
         finally:
             self._learning = False
         # Next call of learn() must not repeat the last iteration index (RSL-RL gotcha).
