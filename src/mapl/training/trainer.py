@@ -136,7 +136,6 @@ class Trainer:
         if resume:
             self._resume()
         self._learning = False
-        self._learned = False  # has this process run learn() yet
         self._updates = 0
         self._faults_at_iter_start = env.fault_count
         self.progress: tqdm | None = None
@@ -218,13 +217,13 @@ class Trainer:
                 return self.train(num_iterations)
         self._learn_start = self.next_iteration
         self._updates = 0
-        if self._t0 is None:
-            self._t0 = time.time()
-        log_path = self.folder.train_log
         # the first learn() of a process, fresh or resumed, meets episodes that all started together (a resume
         # resets every env): spread their lengths as RSL-RL does, or every env times out at the same step
-        spread = not self._learned
-        self._learning = self._learned = True
+        spread = self._t0 is None
+        if spread:
+            self._t0 = time.time()
+        log_path = self.folder.train_log
+        self._learning = True
         try:
             with log_path.open("a") as log, contextlib.redirect_stdout(log), torch_threads(COLLECTION_THREADS):
                 self.runner.learn(num_iterations, init_at_random_ep_len=spread)
