@@ -14,18 +14,13 @@ import csv
 import statistics
 from pathlib import Path
 
+from tb_scalars import read_scalars
+
 
 def learning_rates(run: Path) -> dict[int, float]:
-    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
-
     values: dict[int, float] = {}
-    for path in sorted(run.glob("events.out.tfevents.*")):
-        if path.suffix == ".rounds":
-            continue
-        events = EventAccumulator(str(path), size_guidance={"scalars": 0})
-        events.Reload()
-        for tag in (t for t in events.Tags()["scalars"] if "learning_rate" in t.lower()):
-            values.update({e.step: e.value for e in events.Scalars(tag)})
+    for series in read_scalars(run, lambda tag: "learning_rate" in tag.lower()).values():
+        values.update(series)
     return values
 
 
