@@ -122,3 +122,15 @@ def test_bad_settings_are_one_line_errors(tmp_path, request_args, message):
 
 def test_every_method_has_its_defaults_declared():
     assert set(METHOD_DEFAULTS) == set(METHODS)
+
+
+def test_one_reward_scale_overridden_keeps_the_other_terms(tmp_path):
+    default = resolve(tmp_path, method="expert").env.rewards.scales
+    scales = resolve(tmp_path, method="expert", sets=["env.rewards.scales.action_rate=-0.001"]).env.rewards.scales
+    assert scales == {**default, "action_rate": -0.001} and len(default) == 10
+    file = {"env": {"rewards": {"scales": {"collision": 0}}}}
+    assert resolve(tmp_path, file, method="expert").env.rewards.scales == {**default, "collision": 0.0}
+    with pytest.raises(ConfigError, match="env.rewards.scales.torques must be a number"):
+        resolve(tmp_path, method="expert", sets=["env.rewards.scales.torques=much"])
+    with pytest.raises(ConfigError, match=r"unknown expert reward terms \['action_rat'\]"):
+        resolve(tmp_path, method="expert", sets=["env.rewards.scales.action_rat=-1"])

@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from mapl.errors import ConfigError, typed_value
+from mapl.rewards.expert import TERMS as EXPERT_TERMS
 from mapl.sim.terrain import TerrainConfig
 
 BACKENDS = ("mujoco", "warp")
@@ -135,6 +136,9 @@ class EnvConfig:
             raise ConfigError(f"num_envs must be >= 1, got {self.num_envs}")
         if self.physics.backend not in BACKENDS:
             raise ConfigError(f"unknown physics backend {self.physics.backend!r}: choose one of {', '.join(BACKENDS)}")
+        unknown = sorted(set(self.rewards.scales) - set(EXPERT_TERMS))
+        if unknown:  # here, so a run stops before its folder is written
+            raise ConfigError(f"unknown expert reward terms {unknown}; known: {sorted(EXPERT_TERMS)}")
         if self.height_scan is None:
             self.height_scan = self.terrain != "plane"
         self.terrain_grid.kind = self.terrain
@@ -160,13 +164,28 @@ def apply_overrides(cfg: Any, overrides: dict[str, Any], prefix: str = "") -> An
         if head not in names:
             raise ConfigError(f"unknown config key {prefix + head!r}; valid keys: {', '.join(sorted(names))}")
         current = getattr(cfg, head)
-        if rest:
+        if isinstance(current, dict):  # a mapping field (the reward scales): merged into, not replaced
+            for part in reversed(rest.split(".") if rest else []):
+                value = {part: value}
+            setattr(cfg, head, merged_mapping(prefix + head, current, value))
+        elif rest:
             apply_overrides(current, {rest: value}, prefix + head + ".")
         elif dataclasses.is_dataclass(current) and isinstance(value, dict):
             apply_overrides(current, value, prefix + head + ".")
         else:
             setattr(cfg, head, typed_value(prefix + head, current, value))
     return cfg
+
+
+def merged_mapping(key: str, current: dict, value: Any) -> dict:
+    """A copy of ``current`` updated from the mapping ``value``: nested mappings merge and known keys keep their
+    type, so overriding one reward scale keeps the other terms (unknown names are checked where they are used)."""
+    out = dict(current)
+    for name, new in typed_value(key, current, value).items():
+        old = out.get(name)
+        out[name] = merged_mapping(f"{key}.{name}", old, new) if isinstance(old, dict) else typed_value(
+            f"{key}.{name}", old, new)  # fmt: skip
+    return out
 
 
 def make_env_config(terrain: str, num_envs: int, **overrides: Any) -> EnvConfig:
