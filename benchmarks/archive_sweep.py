@@ -7,8 +7,8 @@
 Run folders live outside git and a machine does not outlast a session, so a grid trained over several sessions is
 gathered here: per run its config.yaml, metrics.csv, eval.json, summary.json and rounds.jsonl (a few kB), under
 the run's id, and the runs' entries merged into the archive's sweep.json. Each archived run is also listed in
-docs/results/index.csv (setting ``default``, or ``default-partial`` while it is short of the grid's iterations),
-replacing an older row of the same terrain, method, seed and setting family.
+docs/results/index.csv (setting ``default``, or the run's variant name, with ``-partial`` while it is short of the
+grid's iterations), replacing an older row of the same terrain, method, seed and setting.
 """
 
 from __future__ import annotations
@@ -45,7 +45,8 @@ def archive(runs_dir: Path, to: Path, only: str = "") -> list[dict[str, str]]:
                 shutil.copyfile(source / name, to / run_id / name)
         entries[run_id] = entry
         done = completed_iterations(source)
-        setting = "default" if done >= int(entry["iterations"]) else "default-partial"
+        setting = entry.get("variant") or "default"  # a variant's runs are not the method's defaults
+        setting += "" if done >= int(entry["iterations"]) else "-partial"
         csv_path = (to / run_id / "metrics.csv").resolve()
         csv_path = csv_path.relative_to(ROOT).as_posix() if csv_path.is_relative_to(ROOT) else str(csv_path)
         rows.append({"terrain": entry["terrain"], "method": entry["method"], "setting": setting,
@@ -67,11 +68,15 @@ def whole_grid(command: str) -> str:
 
 
 def update_index(rows: list[dict[str, str]], index: Path = INDEX) -> list[dict[str, str]]:
-    """Add ``rows``; drop the rows they supersede (same terrain, method, seed, a ``default*`` setting). Returns
-    the dropped rows."""
-    keys = {(r["terrain"], r["method"], r["seed"]) for r in rows}
+    """Add ``rows``; drop the rows they supersede (same terrain, method, seed and setting, ``-partial`` or not).
+    Returns the dropped rows."""
+
+    def key(row: dict[str, str]) -> tuple[str, ...]:
+        return row["terrain"], row["method"], row["seed"], row["setting"].removesuffix("-partial")
+
+    keys = {key(r) for r in rows}
     old = read_index(index)
-    dropped = [r for r in old if (r["terrain"], r["method"], r["seed"]) in keys and r["setting"].startswith("default")]
+    dropped = [r for r in old if key(r) in keys]
     write_index([r for r in old if r not in dropped] + rows, index)
     return dropped
 
