@@ -87,15 +87,20 @@ TERMS: dict[str, Callable[[Any], np.ndarray]] = {
 }
 
 
+def check_terms(scales: dict[str, float]) -> None:
+    """A one-line ConfigError naming any term of ``scales`` that is not an expert term."""
+    unknown = sorted(set(scales) - set(TERMS))
+    if unknown:
+        from mapl.errors import ConfigError
+
+        raise ConfigError(f"unknown expert reward terms {unknown}; known: {sorted(TERMS)}")
+
+
 class ExpertReward:
     """Weighted sum of the expert terms; keeps each term's (scaled) value of the last step."""
 
     def __init__(self, scales: dict[str, float], dt: float, only_positive: bool = True):
-        unknown = set(scales) - set(TERMS)
-        if unknown:
-            from mapl.errors import ConfigError
-
-            raise ConfigError(f"unknown expert reward terms {sorted(unknown)}; known: {sorted(TERMS)}")
+        check_terms(scales)
         self.scales = {name: scale * dt for name, scale in scales.items() if scale != 0.0}
         self.only_positive = only_positive
         self.last_terms: dict[str, np.ndarray] = {}

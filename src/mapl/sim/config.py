@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from mapl.errors import ConfigError, typed_value
-from mapl.rewards.expert import TERMS as EXPERT_TERMS
+from mapl.rewards.expert import check_terms
 from mapl.sim.terrain import TerrainConfig
 
 BACKENDS = ("mujoco", "warp")
@@ -136,9 +136,7 @@ class EnvConfig:
             raise ConfigError(f"num_envs must be >= 1, got {self.num_envs}")
         if self.physics.backend not in BACKENDS:
             raise ConfigError(f"unknown physics backend {self.physics.backend!r}: choose one of {', '.join(BACKENDS)}")
-        unknown = sorted(set(self.rewards.scales) - set(EXPERT_TERMS))
-        if unknown:  # here, so a run stops before its folder is written
-            raise ConfigError(f"unknown expert reward terms {unknown}; known: {sorted(EXPERT_TERMS)}")
+        check_terms(self.rewards.scales)  # here too, so a run stops before its folder is written
         if self.height_scan is None:
             self.height_scan = self.terrain != "plane"
         self.terrain_grid.kind = self.terrain
@@ -179,12 +177,11 @@ def apply_overrides(cfg: Any, overrides: dict[str, Any], prefix: str = "") -> An
 
 def merged_mapping(key: str, current: dict, value: Any) -> dict:
     """A copy of ``current`` updated from the mapping ``value``: nested mappings merge and known keys keep their
-    type, so overriding one reward scale keeps the other terms (unknown names are checked where they are used)."""
+    type, so overriding one reward scale keeps the other terms (new names pass: their users check them)."""
     out = dict(current)
     for name, new in typed_value(key, current, value).items():
-        old = out.get(name)
-        out[name] = merged_mapping(f"{key}.{name}", old, new) if isinstance(old, dict) else typed_value(
-            f"{key}.{name}", old, new)  # fmt: skip
+        old, sub = out.get(name), f"{key}.{name}"
+        out[name] = merged_mapping(sub, old, new) if isinstance(old, dict) else typed_value(sub, old, new)
     return out
 
 
