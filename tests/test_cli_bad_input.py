@@ -166,6 +166,8 @@ VALUE_CASES = [
     *[([*TRAIN, "--iterations", v], "--iterations") for v in ("abc", "-1")],
     ([*TRAIN, "--threads", "0"], "--threads"),
     ([*TRAIN, "--method", "mapl", "--votes", "0"], "--votes"),
+    ([*TRAIN, "--method", "mapl", "--lambdas", "velocity=1.5,stability=1,smoothnes=0.1"], "smoothnes"),
+    ([*TRAIN, "--method", "mapl", "--lambdas", "velocity=1.5,stability=1"], "smoothness"),
     ([*TRAIN, "--method", "lava"], "--method"),
     ([*TRAIN, "--set", "train.algorithm.learning_rate=fast"], "train.algorithm.learning_rate"),
     ([*TRAIN, "--set", "train.actor.hidden_dims=[a]"], "train.actor.hidden_dims[0]"),

@@ -33,7 +33,7 @@ from mapl.errors import ConfigError, MaplError
 from mapl.methods.registry import initial_policy_steps
 from mapl.objectives.prompts import OVERALL, Query, build_queries
 from mapl.objectives.spec import load_objectives
-from mapl.rewards.learned import LAMBDA_PRESETS, LearnedReward, critic_width, head_scores, resolve_lambdas
+from mapl.rewards.learned import LearnedReward, aggregation_weights, critic_width, head_scores
 from mapl.run_folder import RunFolder, write_atomic
 from mapl.scoring.model import PreferenceScorer, ScorerConfig
 from mapl.scoring.train import PairData, ScorerTrainConfig, train_scorer
@@ -63,10 +63,7 @@ class MaplLoop:
         self.queries = build_queries(cfg.query, self.objectives)
         self.label_names = [name for q in self.queries for name in q.outputs]  # one scorer head each
         self.head_inputs = head_inputs(self.queries) if cfg.scorer_inputs == "prompt" else None
-        weights = cfg.lambdas or (LAMBDA_PRESETS[env.cfg.terrain] if len(self.label_names) > 1 else {})
-        if len(self.label_names) == 1 and not cfg.lambdas:
-            weights = {self.label_names[0]: 1.0}  # a single overall preference (SOSQ / LAPP-style)
-        self.lambdas = resolve_lambdas(self.label_names, weights)
+        self.lambdas = aggregation_weights(self.label_names, cfg.lambdas, env.cfg.terrain)
         from mapl.teachers.factory import make_teacher
 
         self.teacher = make_teacher(cfg.teacher)

@@ -48,6 +48,20 @@ def resolve_lambdas(objectives: Sequence[str], weights: Mapping[str, float]) -> 
     return np.array([float(weights[name]) for name in objectives], dtype=np.float32)
 
 
+def aggregation_weights(heads: Sequence[str], given: Mapping[str, float] | None, terrain: str) -> np.ndarray:
+    """A run's lambdas in head order: the ones given (each naming a head), else the paper's preset for the
+    terrain; a lone head (SOSQ, LAPP) weighs 1."""
+    if given:
+        unknown = sorted(set(given) - set(heads))
+        if unknown:
+            raise ConfigError(f"aggregation weight (lambda) for {unknown}, not an objective of this run "
+                              f"(its objectives: {list(heads)})")  # fmt: skip
+        return resolve_lambdas(heads, given)
+    if len(heads) == 1:
+        return np.ones(1, dtype=np.float32)
+    return resolve_lambdas(heads, LAMBDA_PRESETS[terrain])
+
+
 def head_scores(scorer: PreferenceScorer, states: torch.Tensor, normalise: bool = True) -> torch.Tensor:
     """A scorer's per-head scores (N, K) of state vectors, z-scored over its reference states unless raw."""
     raw = scorer.score_states(states)
