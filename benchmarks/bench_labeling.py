@@ -7,8 +7,10 @@ LLM path: the real openai client, the labeler's thread pool at the default concu
 a loopback OpenAI-compatible server in this process that answers from the rule teacher (so client and server
 share the CPU). Rule teacher: its vectorised decision on 100,000 pairs per objective, and the same labeling run
 through the labeler's direct path (the rule teacher computes its answers: no prompts, reply text or cache; K
-calls per batch of up to DIRECT_BATCH pairs, votes stored as for the LLM path). ``cpu_s`` is the process's CPU
-time for the run, a steadier figure than the wall time on a shared machine.
+calls per batch of up to DIRECT_BATCH pairs, votes stored as for the LLM path), each into a fresh store, the median
+of ``--repeats`` runs after an untimed one (a core that was idle runs the first ones at about half speed on these
+machines). ``cpu_s`` is the process's CPU time for the run, a steadier figure than the wall time on a shared
+machine.
 """
 
 from __future__ import annotations
@@ -63,6 +65,7 @@ def main() -> None:
     p.add_argument("--votes", type=int, default=3)
     p.add_argument("--delay", type=float, default=0.0, help="loopback seconds per reply (model latency)")
     p.add_argument("--decide-pairs", type=int, default=100_000)
+    p.add_argument("--repeats", type=int, default=5, help="timed rule-labeler runs (median), after one untimed")
     args = p.parse_args()
     objectives = load_objectives()
     queries = build_queries("momq", objectives)
@@ -87,15 +90,23 @@ def main() -> None:
         }
         store.close()
 
-        store, pair_ids = filled_store(Path(tmp) / "rule.sqlite", 1000, args.pairs)
-        wall, cpu, s = timed_label(store, RuleTeacher(), queries, pair_ids, args.votes)
-        store.close()
-        assert s.batches_done == s.batches and s.labels_written == args.pairs * len(queries), s.lines()
+        walls, cpus = [], []
+        for rep in range(1 + args.repeats):  # the first, untimed, warms the core and the code paths up
+            store, pair_ids = filled_store(Path(tmp) / f"rule{rep}.sqlite", 1000, args.pairs)
+            wall, cpu, s = timed_label(store, RuleTeacher(), queries, pair_ids, args.votes)
+            store.close()
+            assert s.batches_done == s.batches and s.labels_written == args.pairs * len(queries), s.lines()
+            if rep:
+                walls.append(wall)
+                cpus.append(cpu)
+        labels = args.pairs * len(queries)
         results["rule_labeler"] = {
             "requests": s.requests,
-            "wall_s": round(wall, 3),
-            "cpu_s": round(cpu, 3),
-            "pair_labels_per_s": round(args.pairs * len(queries) / wall, 1),
+            "repeats": args.repeats,
+            "wall_s": round(float(np.median(walls)), 4),
+            "cpu_s": round(float(np.median(cpus)), 4),
+            "pair_labels_per_s": round(labels / float(np.median(walls)), 1),
+            "pair_labels_per_s_each": sorted(round(labels / w) for w in walls),
         }
 
     n = args.decide_pairs

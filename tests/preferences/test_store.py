@@ -65,6 +65,23 @@ def test_labels_keep_the_first_unless_overwritten(store):
     assert {"traj_a", "traj_b", "prompt_hash", "teacher", "votes_0", "created"} <= set(row)
 
 
+def test_writes_in_a_batch_commit_together_and_a_failed_one_leaves_the_others(store):
+    pair_ids = filled_store(store, n_pairs=4)
+    with store.batch():
+        store.write_labels([rows(pair_ids[:2], [0, 1])])
+        with pytest.raises(sqlite3.IntegrityError):  # a pair the store does not hold: that write is undone
+            store.write_labels([rows(np.array([pair_ids[2], 999]), [1, 1])])
+        store.write_labels([rows(pair_ids[3:], [0.5])])
+        reader = LabelStore.open(store.path)
+        assert reader.labels() == []  # another reader sees nothing before the commit
+        reader.close()
+    assert [(r["pair_id"], r["label"]) for r in store.labels()] == [(0, 0.0), (1, 1.0), (3, 0.5)]
+    with pytest.raises(RuntimeError), store.batch():
+        store.write_labels([rows(pair_ids[2:3], [1])])
+        raise RuntimeError("the run stops inside the batch")
+    assert len(store.labels()) == 3  # the whole batch rolled back
+
+
 def test_preference_data_lines_up_objectives(store):
     pair_ids = filled_store(store, n_pairs=3)
     store.write_labels([rows(pair_ids[:2], [0, 1]), rows(pair_ids[1:], [0.5, 0.5], "stability")])

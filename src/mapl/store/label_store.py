@@ -15,6 +15,7 @@ import time
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
+from itertools import repeat
 from pathlib import Path
 
 import numpy as np
@@ -199,13 +200,25 @@ class LabelStore:
 
     @contextmanager
     def _tx(self) -> Iterator[sqlite3.Connection]:
-        self._con.execute("BEGIN IMMEDIATE")
+        """One transaction; inside another (``batch``), a savepoint: all or nothing either way."""
+        con = self._con
+        begin, commit, rollback = "BEGIN IMMEDIATE", "COMMIT", "ROLLBACK"
+        if con.in_transaction:
+            begin, commit, rollback = "SAVEPOINT tx", "RELEASE tx", "ROLLBACK TO tx; RELEASE tx"
+        con.execute(begin)
         try:
-            yield self._con
+            yield con
         except BaseException:
-            self._con.execute("ROLLBACK")
+            for statement in rollback.split("; "):
+                con.execute(statement)
             raise
-        self._con.execute("COMMIT")
+        con.execute(commit)
+
+    @contextmanager
+    def batch(self) -> Iterator[None]:
+        """Several writes in one transaction (one commit instead of one each: the labeler's direct path)."""
+        with self._tx():
+            yield
 
     def _rows(self, sql: str, ids: Sequence[int]) -> list[tuple]:
         """``sql`` with one ``{}`` for a list of placeholders, run over ``ids`` in chunks."""
@@ -458,14 +471,15 @@ class LabelStore:
         with self._tx() as con:
             for r in rows:
                 ok = ~np.isnan(r.label)
-                columns = (r.pair_ids[ok], r.label[ok], r.soft[ok], r.counts[ok])
-                values = [  # .tolist() gives Python numbers in one call per column, not one per value
-                    (p, r.objective, r.query, r.model, y, s, *c, r.samples, r.teacher, r.prompt_hash, r.temperature,
-                     now, r.run_id)
-                    for p, y, s, c in zip(*(np.asarray(col).tolist() for col in columns), strict=True)
-                ]  # fmt: skip
+                counts = np.asarray(r.counts)[ok]
+                # columns as Python lists (.tolist(): one call per column, not one per value), zipped into rows
+                varying = (r.pair_ids[ok], r.label[ok], r.soft[ok], counts[:, 0], counts[:, 1], counts[:, 2])
+                p, y, s, v0, v1, v2 = (np.asarray(col).tolist() for col in varying)
+                head = [repeat(x) for x in (r.objective, r.query, r.model)]
+                tail = [repeat(x) for x in (r.samples, r.teacher, r.prompt_hash, r.temperature, now, r.run_id)]
+                values = zip(p, *head, y, s, v0, v1, v2, *tail, strict=False)  # the repeats end with p
                 con.executemany(f"{verb} INTO labels VALUES ({','.join('?' * 15)})", values)
-                count += len(values)
+                count += len(p)
         return count
 
     def record_failure(self, run_id, query: str, prompt_hash: str, pair_ids, kind: str, detail: str = "") -> None:

@@ -471,12 +471,13 @@ class Labeler:
     def _label_direct(self, chunks: list[np.ndarray]) -> None:
         for chunk in chunks:  # chunk by chunk, so that every query uses the features read once
             batch = None
-            for query in self.queries:
-                if self._summary.stopped:
-                    return  # a later run asks the rest
-                if self._pending(query, chunk):
-                    batch = self.store.pair_batch(chunk) if batch is None else batch
-                    self._direct_batch(query, batch)
+            with self.store.batch():  # one commit per chunk: a computed answer costs nothing to redo
+                for query in self.queries:
+                    if self._summary.stopped:
+                        return  # a later run asks the rest
+                    if self._pending(query, chunk):
+                        batch = self.store.pair_batch(chunk) if batch is None else batch
+                        self._direct_batch(query, batch)
 
     def _direct_batch(self, query: Query, batch: PairBatch) -> None:
         """K calls of the teacher's ``answers`` for one batch, voted and stored as the text path does."""
