@@ -134,3 +134,17 @@ def test_one_reward_scale_overridden_keeps_the_other_terms(tmp_path):
         resolve(tmp_path, method="expert", sets=["env.rewards.scales.torques=much"])
     with pytest.raises(ConfigError, match=r"unknown expert reward terms \['action_rat'\]"):
         resolve(tmp_path, method="expert", sets=["env.rewards.scales.action_rat=-1"])
+
+
+def test_lambdas_are_the_paper_s_by_name_or_named_weights(tmp_path):
+    from mapl.rewards.learned import PAPER_LAMBDAS, aggregation_weights
+
+    heads = ["velocity", "stability", "smoothness"]
+    paper = resolve(tmp_path, method="mapl", terrain="stairs", sets=["mapl.lambdas=paper"]).mapl.lambdas
+    assert aggregation_weights(heads, paper, "stairs").tolist() == list(PAPER_LAMBDAS["stairs"].values())
+    assert aggregation_weights(["lapp"], "paper", "stairs").tolist() == [1.0]
+    given = resolve(tmp_path, {"mapl": {"lambdas": {"velocity": 2, "stability": 1, "smoothness": 0}}}, method="mapl")
+    assert given.mapl.lambdas == {"velocity": 2.0, "stability": 1.0, "smoothness": 0.0}
+    for bad in ("fast", [1.5, 1, 0.1], {"velocity": "high"}):
+        with pytest.raises(ConfigError, match="mapl.lambdas must be null, 'paper' or objective: weight pairs"):
+            resolve(tmp_path, {"mapl": {"lambdas": bad}}, method="mapl")

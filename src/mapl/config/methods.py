@@ -26,7 +26,8 @@ class MaplConfig:
     objective_files: list[str] = field(default_factory=list)
     objective_params: dict[str, float] = field(default_factory=dict)
     query: str = "momq"  # one prompt per objective (MAPL); mosq / sosq for the paper's comparisons
-    lambdas: dict[str, float] | None = None  # None: the paper's preset for the terrain
+    # None: the shipped preset for the terrain (rewards/learned.py LAMBDA_PRESETS); "paper": the paper's
+    lambdas: dict[str, float] | str | None = field(default=None, metadata={"checked_by_class": True})
     teacher: dict[str, Any] = field(default_factory=lambda: {"kind": "rule"})
     votes: int = 3  # K
     horizon: int = DEFAULT_HORIZON  # H steps per trajectory
@@ -74,6 +75,12 @@ class MaplConfig:
     scorer_train: dict[str, Any] = field(default_factory=dict)  # ScorerTrainConfig overrides
 
     def __post_init__(self) -> None:
+        if self.lambdas is not None and self.lambdas != "paper":
+            weights = self.lambdas
+            named = isinstance(weights, dict) and all(isinstance(k, str) and _is_number(w) for k, w in weights.items())
+            if not named:
+                raise ConfigError(f"mapl.lambdas must be null, 'paper' or objective: weight pairs, got {weights!r}")
+            self.lambdas = {k: float(v) for k, v in weights.items()}
         if self.pair_sampling not in ("matched", "random"):
             raise ConfigError(f"pair_sampling must be 'matched' or 'random', got {self.pair_sampling!r}")
         if self.value_baseline not in ("auto", "none", "potential"):

@@ -31,13 +31,15 @@ from mapl.scoring.model import PreferenceScorer
 from mapl.scoring.train import torch_threads
 from mapl.sim.features import STATE_DIM, LiveStateFeatures
 
-#: The paper's aggregation weights (velocity, stability, smoothness).
-LAMBDA_PRESETS: dict[str, dict[str, float]] = {
+#: The paper's aggregation weights (velocity, stability, smoothness): ``--lambdas paper``.
+PAPER_LAMBDAS: dict[str, dict[str, float]] = {
     "plane": {"velocity": 1.5, "stability": 1.0, "smoothness": 0.1},
     "waves": {"velocity": 1.5, "stability": 1.0, "smoothness": 0.1},
     "stairs": {"velocity": 1.5, "stability": 1.0, "smoothness": 0.25},
     "obstacles": {"velocity": 1.5, "stability": 1.0, "smoothness": 0.25},
 }
+#: The shipped weights, used when a run gives none.
+LAMBDA_PRESETS: dict[str, dict[str, float]] = dict(PAPER_LAMBDAS)
 
 
 def resolve_lambdas(objectives: Sequence[str], weights: Mapping[str, float]) -> np.ndarray:
@@ -48,9 +50,11 @@ def resolve_lambdas(objectives: Sequence[str], weights: Mapping[str, float]) -> 
     return np.array([float(weights[name]) for name in objectives], dtype=np.float32)
 
 
-def aggregation_weights(heads: Sequence[str], given: Mapping[str, float] | None, terrain: str) -> np.ndarray:
-    """A run's lambdas in head order: the ones given (each naming a head), else the paper's preset for the
-    terrain; a lone head (SOSQ, LAPP) weighs 1."""
+def aggregation_weights(heads: Sequence[str], given: Mapping[str, float] | str | None, terrain: str) -> np.ndarray:
+    """A run's lambdas in head order: the ones given (each naming a head), the paper's (``"paper"``), else the
+    shipped preset for the terrain; a lone head (SOSQ, LAPP) weighs 1."""
+    if given == "paper":
+        return resolve_lambdas(heads, PAPER_LAMBDAS[terrain] if len(heads) > 1 else {heads[0]: 1.0})
     if given:
         unknown = sorted(set(given) - set(heads))
         if unknown:

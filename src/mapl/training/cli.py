@@ -92,7 +92,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     m.add_argument("--objective-file", action="append", default=[], help="objective YAML file (repeatable)")
     m.add_argument("--query", choices=("momq", "mosq", "sosq"), default=None, help="prompting strategy (default momq)")
-    m.add_argument("--lambdas", default=None, help="aggregation weights, e.g. velocity=1.5,stability=1,smoothness=0.1")
+    lambdas_help = ("aggregation weights, e.g. velocity=1.5,stability=1,smoothness=0.1, or 'paper' for the paper's "
+                    "per-terrain weights (default: the shipped per-terrain weights, docs/mapl.md)")  # fmt: skip
+    m.add_argument("--lambdas", default=None, help=lambdas_help)
     for flag, text in (
         ("--votes", "K queries per batch, majority vote (default 3)"),
         ("--update-every", "T_P: PPO iterations between scorer updates"),
@@ -181,7 +183,8 @@ def method_flags(args: argparse.Namespace) -> dict[str, Any]:
     if args.objective_file:
         flags["objective_files"] = [str(Path(f).resolve()) for f in args.objective_file]
     if args.lambdas:
-        flags["lambdas"] = key_values(args.lambdas.split(","), "--lambdas")
+        paper = args.lambdas.strip() == "paper"
+        flags["lambdas"] = "paper" if paper else key_values(args.lambdas.split(","), "--lambdas")
     return flags
 
 
