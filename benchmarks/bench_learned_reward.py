@@ -24,7 +24,8 @@ import torch
 import mapl
 from mapl.config.methods import MaplConfig
 from mapl.methods.mapl import head_inputs, queries_of
-from mapl.rewards.learned import LAMBDA_PRESETS, LearnedReward, resolve_lambdas
+from mapl.rewards.lambdas import LAMBDA_PRESETS, resolve_lambdas
+from mapl.rewards.learned import LearnedReward
 from mapl.rewards.wrapper import RewardWrapper
 from mapl.scoring.model import PreferenceScorer, ScorerConfig
 from mapl.sim.features import STATE_DIM

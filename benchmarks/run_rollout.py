@@ -16,7 +16,8 @@ import numpy as np
 import torch
 
 from mapl.methods.mapl import load_scorer
-from mapl.rewards.learned import LAMBDA_PRESETS, LearnedReward, resolve_lambdas
+from mapl.rewards.lambdas import aggregation_weights
+from mapl.rewards.learned import LearnedReward
 from mapl.run_folder import RunFolder
 from mapl.sim.locomotion import LocomotionEnv
 from mapl.training import run_dir as rd
@@ -41,7 +42,7 @@ def rebuild(
         return env, None, policy
     cfg = config.mapl
     scorer = load_scorer(RunFolder(run).scorer)
-    lambdas = resolve_lambdas(scorer.objectives, cfg.lambdas or LAMBDA_PRESETS[env.cfg.terrain])
+    lambdas = aggregation_weights(scorer.objectives, cfg.lambdas, env.cfg.terrain)
     reward = LearnedReward(scorer, lambdas, envs, cfg.horizon // cfg.states, mode="score")
     return env, reward, policy
 

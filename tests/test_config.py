@@ -137,7 +137,7 @@ def test_one_reward_scale_overridden_keeps_the_other_terms(tmp_path):
 
 
 def test_lambdas_are_the_paper_s_by_name_or_named_weights(tmp_path):
-    from mapl.rewards.learned import PAPER_LAMBDAS, aggregation_weights
+    from mapl.rewards.lambdas import PAPER_LAMBDAS, aggregation_weights
 
     heads = ["velocity", "stability", "smoothness"]
     paper = resolve(tmp_path, method="mapl", terrain="stairs", sets=["mapl.lambdas=paper"]).mapl.lambdas
@@ -148,3 +148,16 @@ def test_lambdas_are_the_paper_s_by_name_or_named_weights(tmp_path):
     for bad in ("fast", [1.5, 1, 0.1], {"velocity": "high"}):
         with pytest.raises(ConfigError, match="mapl.lambdas must be null, 'paper' or objective: weight pairs"):
             resolve(tmp_path, {"mapl": {"lambdas": bad}}, method="mapl")
+
+
+def test_a_new_run_writes_its_weights_out_and_an_old_run_keeps_the_paper_s():
+    from mapl.cli import build_parser
+    from mapl.config.methods import stored_mapl_config
+    from mapl.rewards.lambdas import LAMBDA_PRESETS
+    from mapl.training.cli import build_run_config
+
+    args = build_parser().parse_args(["train", "--method", "mapl", "--terrain", "stairs"])
+    written = build_run_config(args).mapl.lambdas
+    assert written == pytest.approx(LAMBDA_PRESETS["stairs"]) and written["smoothness"] == pytest.approx(0.025)
+    assert stored_mapl_config({"lambdas": None}).lambdas == "paper"  # a config.yaml of before 2026-12-22
+    assert stored_mapl_config({"lambdas": written}).lambdas == written

@@ -8,7 +8,8 @@ import torch
 
 from mapl.config.methods import mapl_config_from_dict
 from mapl.errors import ConfigError
-from mapl.rewards.learned import LAMBDA_PRESETS, LearnedReward, resolve_lambdas
+from mapl.rewards.lambdas import LAMBDA_PRESETS, PAPER_LAMBDAS, resolve_lambdas
+from mapl.rewards.learned import LearnedReward
 from mapl.scoring.model import PreferenceScorer, ScorerConfig
 from mapl.scoring.train import PairData, ScorerTrainConfig, bradley_terry_loss, pair_accuracy, train_scorer
 from mapl.sim import state_record as sr
@@ -144,7 +145,8 @@ def test_head_normalisation_and_lambda_weighting():
     assert torch.allclose(z.mean(0), torch.zeros(3), atol=1e-4)
     assert torch.allclose(z.std(0), torch.ones(3), atol=1e-3)
     lam = resolve_lambdas(model.objectives, LAMBDA_PRESETS["stairs"])
-    assert lam.tolist() == [1.5, 1.0, 0.25]
+    assert lam.tolist() == pytest.approx([1.5, 1.0, 0.025])
+    assert resolve_lambdas(model.objectives, PAPER_LAMBDAS["stairs"]).tolist() == [1.5, 1.0, 0.25]
     reward = LearnedReward(model, lam, num_envs=4, interval=10)
     sigma = reward.potential(states[:4].numpy())
     np.testing.assert_allclose(sigma, (z[:4].numpy() * lam).sum(1), rtol=1e-5, atol=1e-5)

@@ -28,6 +28,9 @@ from mapl.config.presets import get_preset
 from mapl.config.run import RunConfig
 from mapl.errors import ConfigError, typed_value
 from mapl.files import read_yaml
+from mapl.objectives.prompts import build_queries
+from mapl.objectives.spec import load_objectives
+from mapl.rewards.lambdas import aggregation_weights
 from mapl.sim.config import make_env_config
 
 SECTIONS = ("env", "train", "mapl", "llm_reward")
@@ -72,6 +75,7 @@ def resolve_run_config(request: RunRequest) -> RunConfig:
         data = deep_merge(run_size_defaults(env.num_envs), {"scorer": dict(preset.scorer)})
         data = _section(MaplConfig, defaults.overrides, given["mapl"], request.method_flags, data)
         config.mapl = mapl_config_from_dict(data)
+        config.mapl.lambdas = run_lambdas(config.mapl, request.terrain)
         if config.mapl.value_baseline == "potential":
             from mapl.rewards.value_baseline import CLASS_NAME as POTENTIAL_CRITIC  # torch and RSL-RL: only here
 
@@ -82,6 +86,15 @@ def resolve_run_config(request: RunRequest) -> RunConfig:
         data = _section(LLMRewardConfig, defaults.overrides, given["llm_reward"], request.method_flags)
         config.llm_reward = llm_reward_config_from_dict(data)
     return config
+
+
+def run_lambdas(cfg: MaplConfig, terrain: str) -> dict[str, float] | str:
+    """``cfg``'s weights checked against its heads (its objectives as its query asks them); none given: the shipped
+    preset's, written out, so that the run keeps them if the preset changes."""
+    objectives = load_objectives(cfg.objectives, cfg.objective_files, cfg.objective_params)
+    heads = [name for q in build_queries(cfg.query, objectives) for name in q.outputs]
+    weights = aggregation_weights(heads, cfg.lambdas, terrain)
+    return dict(zip(heads, weights.tolist(), strict=True)) if cfg.lambdas is None else cfg.lambdas
 
 
 def _section(cls: type, method: dict, given: dict, flags: dict, base: dict | None = None) -> dict[str, Any]:

@@ -26,7 +26,7 @@ class MaplConfig:
     objective_files: list[str] = field(default_factory=list)
     objective_params: dict[str, float] = field(default_factory=dict)
     query: str = "momq"  # one prompt per objective (MAPL); mosq / sosq for the paper's comparisons
-    # None: the shipped preset for the terrain (rewards/learned.py LAMBDA_PRESETS); "paper": the paper's
+    # None: the shipped preset for the terrain (rewards/lambdas.py LAMBDA_PRESETS); "paper": the paper's
     lambdas: dict[str, float] | str | None = field(default=None, metadata={"checked_by_class": True})
     teacher: dict[str, Any] = field(default_factory=lambda: {"kind": "rule"})
     votes: int = 3  # K
@@ -172,8 +172,12 @@ def mapl_config_from_dict(data: dict[str, Any] | None) -> MaplConfig:
 
 
 def stored_mapl_config(data: dict[str, Any] | None) -> MaplConfig:
-    """The settings of a run's config.yaml: a key it lacks is what that run was started with, not today's default."""
-    return mapl_config_from_dict({**LEGACY_SETTINGS, **(data or {})})
+    """The settings of a run's config.yaml: a key it lacks is what that run was started with, not today's default.
+    ``lambdas: null`` is from before runs wrote their weights out (2026-12-22), when the presets were the paper's."""
+    data = {**LEGACY_SETTINGS, **(data or {})}
+    if data.get("lambdas") is None:
+        data["lambdas"] = "paper"
+    return mapl_config_from_dict(data)
 
 
 @dataclass

@@ -33,7 +33,8 @@ from mapl.errors import ConfigError, MaplError
 from mapl.methods.registry import initial_policy_steps
 from mapl.objectives.prompts import OVERALL, Query, build_queries
 from mapl.objectives.spec import load_objectives
-from mapl.rewards.learned import LearnedReward, aggregation_weights, critic_width, head_scores
+from mapl.rewards.lambdas import aggregation_weights
+from mapl.rewards.learned import LearnedReward, critic_width, head_scores
 from mapl.run_folder import RunFolder, write_atomic
 from mapl.scoring.model import PreferenceScorer, ScorerConfig
 from mapl.scoring.train import PairData, ScorerTrainConfig, train_scorer

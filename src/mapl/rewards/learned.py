@@ -20,7 +20,6 @@ The reward replaces the env's reward completely; the env still computes and logs
 from __future__ import annotations
 
 import copy
-from collections.abc import Mapping, Sequence
 
 import numpy as np
 import torch
@@ -30,40 +29,6 @@ from mapl.rewards.potential import PotentialDifference
 from mapl.scoring.model import PreferenceScorer
 from mapl.scoring.train import torch_threads
 from mapl.sim.features import STATE_DIM, LiveStateFeatures
-
-#: The paper's aggregation weights (velocity, stability, smoothness): ``--lambdas paper``.
-PAPER_LAMBDAS: dict[str, dict[str, float]] = {
-    "plane": {"velocity": 1.5, "stability": 1.0, "smoothness": 0.1},
-    "waves": {"velocity": 1.5, "stability": 1.0, "smoothness": 0.1},
-    "stairs": {"velocity": 1.5, "stability": 1.0, "smoothness": 0.25},
-    "obstacles": {"velocity": 1.5, "stability": 1.0, "smoothness": 0.25},
-}
-#: The shipped weights, used when a run gives none.
-LAMBDA_PRESETS: dict[str, dict[str, float]] = dict(PAPER_LAMBDAS)
-
-
-def resolve_lambdas(objectives: Sequence[str], weights: Mapping[str, float]) -> np.ndarray:
-    """Weights in head order; every head needs one (a clear error otherwise)."""
-    missing = [name for name in objectives if name not in weights]
-    if missing:
-        raise ConfigError(f"no aggregation weight (lambda) for objective(s) {missing}; given: {dict(weights)}")
-    return np.array([float(weights[name]) for name in objectives], dtype=np.float32)
-
-
-def aggregation_weights(heads: Sequence[str], given: Mapping[str, float] | str | None, terrain: str) -> np.ndarray:
-    """A run's lambdas in head order: the ones given (each naming a head), the paper's (``"paper"``), else the
-    shipped preset for the terrain; a lone head (SOSQ, LAPP) weighs 1."""
-    if given == "paper":
-        return resolve_lambdas(heads, PAPER_LAMBDAS[terrain] if len(heads) > 1 else {heads[0]: 1.0})
-    if given:
-        unknown = sorted(set(given) - set(heads))
-        if unknown:
-            raise ConfigError(f"aggregation weight (lambda) for {unknown}, not an objective of this run "
-                              f"(its objectives: {list(heads)})")  # fmt: skip
-        return resolve_lambdas(heads, given)
-    if len(heads) == 1:
-        return np.ones(1, dtype=np.float32)
-    return resolve_lambdas(heads, LAMBDA_PRESETS[terrain])
 
 
 def head_scores(scorer: PreferenceScorer, states: torch.Tensor, normalise: bool = True) -> torch.Tensor:

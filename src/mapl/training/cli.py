@@ -151,7 +151,7 @@ def build_run_config(args: argparse.Namespace) -> RunConfig:
     require_backend(config.env.physics.backend)
     for section in (config.mapl, config.llm_reward):
         if section is not None:
-            _check_objectives(section, config.mapl is section, config.env.terrain)
+            _check_objectives(section)
     if config.llm_reward is not None and config.llm_reward.code_file:
         _check_reward_code(config.llm_reward.code_file)
     return config
@@ -188,17 +188,11 @@ def method_flags(args: argparse.Namespace) -> dict[str, Any]:
     return flags
 
 
-def _check_objectives(cfg: Any, weighted: bool, terrain: str) -> None:
-    """Read the objectives (and, for ``weighted`` heads, find their lambdas) now, so that a bad objective file
-    or a missing or misspelt weight is refused before the run folder is written."""
-    from mapl.objectives.prompts import build_queries
+def _check_objectives(cfg: Any) -> None:
+    """Read the objectives now, so a bad objective file is refused before the run folder is written."""
     from mapl.objectives.spec import load_objectives
-    from mapl.rewards.learned import aggregation_weights
 
-    objectives = load_objectives(cfg.objectives, cfg.objective_files, cfg.objective_params)
-    if weighted:
-        heads = [name for q in build_queries(cfg.query, objectives) for name in q.outputs]
-        aggregation_weights(heads, cfg.lambdas, terrain)
+    load_objectives(cfg.objectives, cfg.objective_files, cfg.objective_params)
 
 
 def _check_reward_code(path: str) -> None:
