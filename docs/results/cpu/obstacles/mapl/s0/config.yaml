@@ -140,7 +140,10 @@ mapl:
   objective_files: []
   objective_params: {}
   query: momq
-  lambdas: null
+  lambdas:
+    velocity: 1.5
+    stability: 1.0
+    smoothness: 0.025
   teacher:
     kind: rule
     error_rates: {}
