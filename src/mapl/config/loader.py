@@ -30,7 +30,7 @@ from mapl.errors import ConfigError, typed_value
 from mapl.files import read_yaml
 from mapl.objectives.prompts import build_queries
 from mapl.objectives.spec import load_objectives
-from mapl.rewards.lambdas import LAMBDA_PRESETS, aggregation_weights
+from mapl.rewards.lambdas import aggregation_weights, preset_weights
 from mapl.sim.config import make_env_config
 
 SECTIONS = ("env", "train", "mapl", "llm_reward")
@@ -93,11 +93,9 @@ def run_lambdas(cfg: MaplConfig, terrain: str) -> dict[str, float] | str:
     preset's, written out, so that the run keeps them if the preset changes."""
     objectives = load_objectives(cfg.objectives, cfg.objective_files, cfg.objective_params)
     heads = [name for q in build_queries(cfg.query, objectives) for name in q.outputs]
-    aggregation_weights(heads, cfg.lambdas, terrain)  # a missing or unknown weight stops here
-    if cfg.lambdas is not None:
-        return cfg.lambdas
-    preset = LAMBDA_PRESETS[terrain] if len(heads) > 1 else {heads[0]: 1.0}
-    return {name: float(preset[name]) for name in heads}
+    weights = preset_weights(heads, terrain) if cfg.lambdas is None else cfg.lambdas
+    aggregation_weights(heads, weights, terrain)  # a missing or unknown weight stops here
+    return weights
 
 
 def _section(cls: type, method: dict, given: dict, flags: dict, base: dict | None = None) -> dict[str, Any]:

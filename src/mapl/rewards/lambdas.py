@@ -33,17 +33,22 @@ def resolve_lambdas(objectives: Sequence[str], weights: Mapping[str, float]) -> 
     return np.array([float(weights[name]) for name in objectives], dtype=np.float32)
 
 
+def preset_weights(
+    heads: Sequence[str], terrain: str, table: Mapping[str, Mapping[str, float]] = LAMBDA_PRESETS
+) -> dict[str, float]:
+    """A preset's weight of each head (``table``: the shipped presets, or ``PAPER_LAMBDAS``); a lone head (SOSQ,
+    LAPP) weighs 1."""
+    preset = table[terrain] if len(heads) > 1 else {heads[0]: 1.0}
+    return {name: float(preset[name]) for name in heads if name in preset}
+
+
 def aggregation_weights(heads: Sequence[str], given: Mapping[str, float] | str | None, terrain: str) -> np.ndarray:
     """A run's lambdas in head order: the ones given (each naming a head), the paper's (``"paper"``), else the
-    shipped preset for the terrain; a lone head (SOSQ, LAPP) weighs 1."""
-    if given == "paper":
-        return resolve_lambdas(heads, PAPER_LAMBDAS[terrain] if len(heads) > 1 else {heads[0]: 1.0})
-    if given:
-        unknown = sorted(set(given) - set(heads))
-        if unknown:
-            raise ConfigError(f"aggregation weight (lambda) for {unknown}, not an objective of this run "
-                              f"(its objectives: {list(heads)})")  # fmt: skip
-        return resolve_lambdas(heads, given)
-    if len(heads) == 1:
-        return np.ones(1, dtype=np.float32)
-    return resolve_lambdas(heads, LAMBDA_PRESETS[terrain])
+    shipped preset for the terrain."""
+    if given is None or given == "paper":
+        return resolve_lambdas(heads, preset_weights(heads, terrain, PAPER_LAMBDAS if given else LAMBDA_PRESETS))
+    unknown = sorted(set(given) - set(heads))
+    if unknown:
+        raise ConfigError(f"aggregation weight (lambda) for {unknown}, not an objective of this run "
+                          f"(its objectives: {list(heads)})")  # fmt: skip
+    return resolve_lambdas(heads, given)

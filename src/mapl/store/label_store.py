@@ -202,14 +202,14 @@ class LabelStore:
     def _tx(self) -> Iterator[sqlite3.Connection]:
         """One transaction; inside another (``batch``), a savepoint: all or nothing either way."""
         con = self._con
-        begin, commit, rollback = "BEGIN IMMEDIATE", "COMMIT", "ROLLBACK"
+        begin, commit, rollback = "BEGIN IMMEDIATE", "COMMIT", ("ROLLBACK",)
         if con.in_transaction:
-            begin, commit, rollback = "SAVEPOINT tx", "RELEASE tx", "ROLLBACK TO tx; RELEASE tx"
+            begin, commit, rollback = "SAVEPOINT tx", "RELEASE tx", ("ROLLBACK TO tx", "RELEASE tx")
         con.execute(begin)
         try:
             yield con
         except BaseException:
-            for statement in rollback.split("; "):
+            for statement in rollback:
                 con.execute(statement)
             raise
         con.execute(commit)
