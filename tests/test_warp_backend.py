@@ -12,7 +12,7 @@ import pytest
 import torch
 
 from mapl.cli import main
-from mapl.errors import ConfigError
+from mapl.sim.arrays import host
 from mapl.sim.locomotion import make_vec_env
 from mapl.sim.physics import ST_QPOS
 
@@ -28,51 +28,53 @@ SMALL_GRID = {"terrain_grid.num_cols": 2, "terrain_grid.border_size": 5.0}
 def test_plane_parity_with_c_mujoco_from_the_same_state():
     c = make_vec_env("plane", 8, seed=0, **QUIET)
     w = make_vec_env("plane", 8, seed=0, **QUIET, **{"physics.backend": "warp"})
-    np.testing.assert_array_equal(c.state, w.state)  # same seed: same initial states and commands
-    np.testing.assert_array_equal(c.commands, w.commands)
+    np.testing.assert_array_equal(c.state, host(w.state))  # same seed: same initial states and commands
+    np.testing.assert_array_equal(c.commands, host(w.commands))
     c.ctrl[:] = c.default_dof_pos
     for _ in range(100):  # let the robots settle on their feet, then start both from that state
         c._simulate()
     start = c.state.copy()
     rng = np.random.default_rng(0)
     for env in (c, w):
-        env.state[:] = start
+        env.state[:] = env.arr.asarray(start)
     for _ in range(25):  # 100 physics steps under random PD targets, feet in contact throughout
         a = rng.normal(size=(8, 12)) * 0.2
         for env in (c, w):
-            env.ctrl[:] = (env.default_dof_pos + 0.25 * a)[:, None, :]
+            env.ctrl[:] = (env.default_dof_pos + 0.25 * env.arr.asarray(a))[:, None, :]
             env._simulate()
             env._refresh_state()
-        assert (c.foot_contact == w.foot_contact).all()
-    assert np.abs(c.state[:, ST_QPOS] - w.state[:, ST_QPOS]).max() < 1e-4
-    assert np.abs(c.sensor - w.sensor).max() < 0.05  # N and N m, float32 against float64
+        assert (c.foot_contact == host(w.foot_contact)).all()
+    assert np.abs(c.state[:, ST_QPOS] - host(w.state[:, ST_QPOS])).max() < 1e-4
+    assert np.abs(c.sensor - host(w.sensor)).max() < 0.05  # N and N m, float32 against float64
     assert c.foot_contact.sum() >= 8  # the comparison did include contacts
 
 
 def test_identical_worlds_give_identical_results_and_friction_is_per_world():
     w = make_vec_env("plane", 4, seed=3, **QUIET, **{"physics.backend": "warp", "domain_rand.num_friction_models": 4})
-    w.state[:] = w.state[0]
+    w.state[:] = w.state[0].clone()
     for _ in range(10):
         w.step(torch.full((4, 12), 0.3))
     ground = w.model.geom("ground").id
     friction = w.physics.m.geom_friction.numpy()[:, ground, 0]
     np.testing.assert_allclose(friction, w.pool_friction[w.env_model], rtol=1e-6)
     same = np.flatnonzero(np.isclose(friction, friction[0]))
-    assert all(np.array_equal(w.state[i, ST_QPOS], w.state[same[0], ST_QPOS]) for i in same)
+    qpos = host(w.state[:, ST_QPOS])
+    assert all(np.array_equal(qpos[i], qpos[same[0]]) for i in same)
 
 
 def test_heightfield_worlds_stay_finite_and_a_fault_is_reset():
     w = make_vec_env("stairs", 8, seed=0, **QUIET, **SMALL_GRID, **{"physics.backend": "warp"})
     for _ in range(50):
         w.step(torch.zeros(8, 12))
-    assert np.isfinite(w.state).all() and w.fault_count == 0
-    assert ((w.base_height > 0.1) & (w.base_height < 0.5)).all()  # standing on the terrain, not through it
+    assert np.isfinite(host(w.state)).all() and w.fault_count == 0
+    height = host(w.base_height)
+    assert ((height > 0.1) & (height < 0.5)).all()  # standing on the terrain, not through it
     w.inject_fault([2])
     w.step(torch.zeros(8, 12))
     assert w.fault_count == 1 and w.step_faults[2]
     for _ in range(5):
         w.step(torch.zeros(8, 12))
-    assert np.isfinite(w.state).all() and w.fault_count == 1
+    assert np.isfinite(host(w.state)).all() and w.fault_count == 1
 
 
 def test_mapl_train_and_eval_on_the_warp_backend(tmp_path):
@@ -83,9 +85,3 @@ def test_mapl_train_and_eval_on_the_warp_backend(tmp_path):
     assert main(["eval", str(run), "--num-envs", "4", "--steps", "20", "--commands", "0.5", "--posture-envs", "0"]) == 0
     assert json.loads((run / "eval.json").read_text())["tracking"]["lin_vel_tracking"] >= 0.0
 
-
-def test_the_warp_backend_needs_one_control_per_policy_step():
-    w = make_vec_env("plane", 2, seed=0, **QUIET, **{"physics.backend": "warp"})
-    w.ctrl[:, 1] += 0.1
-    with pytest.raises(ConfigError, match="one control"):
-        w._simulate()

@@ -9,6 +9,7 @@ import numpy as np
 import torch
 from tensordict import TensorDict
 
+from mapl.sim.arrays import host
 from mapl.sim.locomotion import LocomotionEnv
 
 Policy = Callable[[TensorDict], torch.Tensor]
@@ -26,10 +27,11 @@ def tracking_rewards(env: LocomotionEnv, policy: Policy, steps: int) -> dict[str
     for _ in range(steps):
         obs, _, _, _ = env.step(policy(obs))
         weight = (env.terrain_levels + 1) / num_rows if env.terrain is not None else np.ones(env.num_envs)
-        lin.append(env.metrics["lin_vel_tracking"])
-        ang.append(env.metrics["ang_vel_tracking"])
-        lin_w.append(env.metrics["lin_vel_tracking"] * weight)
-        ang_w.append(env.metrics["ang_vel_tracking"] * weight)
+        step_lin, step_ang = host(env.metrics["lin_vel_tracking"]), host(env.metrics["ang_vel_tracking"])
+        lin.append(step_lin)
+        ang.append(step_ang)
+        lin_w.append(step_lin * weight)
+        ang_w.append(step_ang * weight)
         moving = np.linalg.norm(env.state_record["commands"][:, :2], axis=1) > 0.2
         height.append(np.where(moving, env.state_record["base_height"], np.nan))
         roll.append(np.where(moving, env.state_record["roll"], np.nan))
@@ -95,8 +97,8 @@ def terrain_level_success(env: LocomotionEnv, policy: Policy, levels: list[int],
         lin, ang, up_steps = (np.zeros(env.num_envs) for _ in range(3))
         for _ in range(steps):
             obs, _, dones, extras = env.step(policy(obs))
-            lin += np.where(active, env.metrics["lin_vel_tracking"], 0.0)
-            ang += np.where(active, env.metrics["ang_vel_tracking"], 0.0)
+            lin += np.where(active, host(env.metrics["lin_vel_tracking"]), 0.0)
+            ang += np.where(active, host(env.metrics["ang_vel_tracking"]), 0.0)
             up_steps += active
             done, time_out = dones.cpu().numpy(), extras["time_outs"].cpu().numpy()
             fell |= active & done & ~time_out

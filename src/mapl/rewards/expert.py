@@ -1,7 +1,7 @@
 """The paper's hand-designed expert reward (Table I), one small function per term.
 
-Each term reads the env's current step quantities (``LocomotionEnv`` attributes, numpy arrays with one row
-per env) and returns an (N,) array. The env multiplies each term by its scale and the policy dt, sums
+Each term reads the env's current step quantities (``LocomotionEnv`` attributes with one row per env: numpy
+arrays, or torch tensors on the Warp backend's device; ``sim/arrays.py``) and returns an (N,) array. The env multiplies each term by its scale and the policy dt, sums
 them, and (Legged Gym's ``only_positive_rewards``) clips the total at zero. Definitions follow Legged Gym's
 ``legged_robot.py``; where the paper's table is loose (joint limits as an indicator), Legged Gym's
 definition is used: the overshoot beyond the soft limits.
@@ -12,65 +12,78 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
-import numpy as np
+from mapl.sim.arrays import Array, as_float, namespace, norm
 
 
-def tracking_lin_vel(env: Any) -> np.ndarray:
+def tracking_lin_vel(env: Any) -> Array:
     """exp(-||cmd_xy - v_xy||^2 / sigma), base frame."""
-    err = np.sum(np.square(env.commands[:, :2] - env.base_lin_vel[:, :2]), axis=1)
-    return np.exp(-err / env.cfg.rewards.tracking_sigma)
+    xp = _xp(env)
+    err = xp.sum(xp.square(env.commands[:, :2] - env.base_lin_vel[:, :2]), axis=1)
+    return xp.exp(-err / env.cfg.rewards.tracking_sigma)
 
 
-def tracking_ang_vel(env: Any) -> np.ndarray:
+def tracking_ang_vel(env: Any) -> Array:
     """exp(-(cmd_yaw - w_z)^2 / sigma)."""
-    err = np.square(env.commands[:, 2] - env.base_ang_vel[:, 2])
-    return np.exp(-err / env.cfg.rewards.tracking_sigma)
+    xp = _xp(env)
+    err = xp.square(env.commands[:, 2] - env.base_ang_vel[:, 2])
+    return xp.exp(-err / env.cfg.rewards.tracking_sigma)
 
 
-def lin_vel_z(env: Any) -> np.ndarray:
+def lin_vel_z(env: Any) -> Array:
     """v_z^2 in the base frame."""
-    return np.square(env.base_lin_vel[:, 2])
+    xp = _xp(env)
+    return xp.square(env.base_lin_vel[:, 2])
 
 
-def ang_vel_xy(env: Any) -> np.ndarray:
+def ang_vel_xy(env: Any) -> Array:
     """||w_xy||^2 (roll and pitch rates)."""
-    return np.sum(np.square(env.base_ang_vel[:, :2]), axis=1)
+    xp = _xp(env)
+    return xp.sum(xp.square(env.base_ang_vel[:, :2]), axis=1)
 
 
-def torques(env: Any) -> np.ndarray:
+def torques(env: Any) -> Array:
     """||tau||^2 over the 12 joints."""
-    return np.sum(np.square(env.torques), axis=1)
+    xp = _xp(env)
+    return xp.sum(xp.square(env.torques), axis=1)
 
 
-def dof_acc(env: Any) -> np.ndarray:
+def dof_acc(env: Any) -> Array:
     """||qdd||^2, finite difference over one policy step."""
-    return np.sum(np.square((env.last_dof_vel - env.dof_vel) / env.cfg.policy_dt), axis=1)
+    xp = _xp(env)
+    return xp.sum(xp.square((env.last_dof_vel - env.dof_vel) / env.cfg.policy_dt), axis=1)
 
 
-def collision(env: Any) -> np.ndarray:
+def collision(env: Any) -> Array:
     """Number of thigh and calf bodies in contact (force > 0.1 N)."""
-    return env.collision_count.astype(np.float64)
+    return as_float(env.collision_count)
 
 
-def dof_pos_limits(env: Any) -> np.ndarray:
+def dof_pos_limits(env: Any) -> Array:
     """Overshoot beyond the soft joint limits (the range shrunk to 90% about its middle)."""
-    below = np.clip(env.dof_pos - env.soft_dof_limits[:, 0], None, 0.0)
-    above = np.clip(env.dof_pos - env.soft_dof_limits[:, 1], 0.0, None)
-    return np.sum(above - below, axis=1)
+    xp = _xp(env)
+    below = xp.clip(env.dof_pos - env.soft_dof_limits[:, 0], None, 0.0)
+    above = xp.clip(env.dof_pos - env.soft_dof_limits[:, 1], 0.0, None)
+    return xp.sum(above - below, axis=1)
 
 
-def feet_air_time(env: Any) -> np.ndarray:
+def feet_air_time(env: Any) -> Array:
     """sum over feet of (air time - 0.5 s) at touchdown; zero for near-zero commands."""
-    rew = np.sum((env.air_time_at_touchdown - 0.5) * env.first_contact, axis=1)
-    return rew * (np.linalg.norm(env.commands[:, :2], axis=1) > 0.1)
+    xp = _xp(env)
+    rew = xp.sum((env.air_time_at_touchdown - 0.5) * env.first_contact, axis=1)
+    return rew * (norm(env.commands[:, :2], axis=1) > 0.1)
 
 
-def action_rate(env: Any) -> np.ndarray:
+def action_rate(env: Any) -> Array:
     """||a_{t-1} - a_t||^2."""
-    return np.sum(np.square(env.last_actions - env.actions), axis=1)
+    xp = _xp(env)
+    return xp.sum(xp.square(env.last_actions - env.actions), axis=1)
 
 
-TERMS: dict[str, Callable[[Any], np.ndarray]] = {
+def _xp(env: Any):
+    return namespace(env.base_lin_vel)
+
+
+TERMS: dict[str, Callable[[Any], Array]] = {
     fn.__name__: fn
     for fn in (
         tracking_lin_vel,
@@ -103,14 +116,15 @@ class ExpertReward:
         check_terms(scales)
         self.scales = {name: scale * dt for name, scale in scales.items() if scale != 0.0}
         self.only_positive = only_positive
-        self.last_terms: dict[str, np.ndarray] = {}
+        self.last_terms: dict[str, Array] = {}
 
-    def __call__(self, env: Any) -> np.ndarray:
-        total = np.zeros(env.num_envs)
+    def __call__(self, env: Any) -> Array:
+        xp = _xp(env)
+        total = xp.zeros_like(env.base_height)
         for name, scale in self.scales.items():
             value = TERMS[name](env) * scale
             self.last_terms[name] = value
             total += value
         if self.only_positive:
-            total = np.clip(total, 0.0, None)
+            total = xp.clip(total, 0.0, None)
         return total

@@ -2,8 +2,11 @@
 
 One physics call per policy step advances every env by ``decimation`` substeps (``sim/physics.py``: C
 MuJoCo's ``mujoco.rollout`` on a persistent thread pool, or MuJoCo Warp); everything else (observations,
-rewards, terminations, resets, commands) is numpy over the whole batch. Legged Gym's task conventions
-throughout (see docs/environment.md). The order inside ``step``:
+rewards, terminations, resets, commands) is array arithmetic over the whole batch: numpy beside C MuJoCo, torch
+on the physics device beside MuJoCo Warp (``sim/arrays.py``), the same code. Random draws (resets, commands,
+pushes) are numpy's on the host for both and cross as small arrays; the host reads two flag vectors per step
+(faults, dones) to find the envs to reset. Legged Gym's task conventions throughout (see docs/environment.md).
+The order inside ``step``:
 
 1. clip actions, PD targets ``q0 + 0.25 a``, physics substeps;
 2. read the new state and sensors; detect simulation faults;
@@ -30,6 +33,8 @@ from tensordict import TensorDict
 from mapl.errors import ConfigError
 from mapl.rewards.expert import ExpertReward, tracking_ang_vel, tracking_lin_vel
 from mapl.sim import state_record as sr
+from mapl.sim.arrays import ARRAY_KINDS, Array, ArraySpace, norm, skip_uniform_draws
+from mapl.sim.device_record import DeviceRecord
 from mapl.sim.config import DEFAULT_JOINT_ANGLES, EnvConfig, make_env_config
 from mapl.sim.physics import ST_QPOS, ST_QVEL, ST_TIME, make_physics
 from mapl.sim.rotations import euler_rpy, rotate, rotate_inverse, wrap_to_pi
@@ -62,9 +67,12 @@ def resolve_device(device: str) -> torch.device:
 class LocomotionEnv(VecEnv):
     """Legged Gym's Go2 velocity-tracking task on MuJoCo, batched, with auto-reset."""
 
-    def __init__(self, cfg: EnvConfig, seed: int = 0, device: str = "cpu"):
+    def __init__(self, cfg: EnvConfig, seed: int = 0, device: str = "cpu", arrays: str = "auto"):
+        """``arrays``: the namespace of the env's arithmetic ("auto": numpy for C MuJoCo, torch on the device
+        for Warp; "torch" also runs C MuJoCo's env on CPU tensors, to test that both give the same numbers)."""
         self.cfg = cfg
         self.device = resolve_device(device)
+        self.arr = _array_space(arrays, cfg.physics.backend, self.device)
         self.num_envs = n = cfg.num_envs
         self.num_actions = NUM_JOINTS
         self.max_episode_length = cfg.max_episode_length
@@ -98,52 +106,60 @@ class LocomotionEnv(VecEnv):
         self.models = [self.model_pool[i] for i in self.env_model]
         self.model = base_model
         self.physics = make_physics(cfg.physics.backend, base_model, self.models, self.pool_friction[self.env_model],
-                                    cfg.physics.num_threads, cfg.physics.decimation, str(self.device))  # fmt: skip
+                                    cfg.physics.num_threads, cfg.physics.decimation, str(self.device),
+                                    self.arr.is_torch)  # fmt: skip
         self.nstate = mujoco.mj_stateSize(base_model, mujoco.mjtState.mjSTATE_FULLPHYSICS)
         if self.nstate != 38:
             raise RuntimeError(f"unexpected state size {self.nstate}")
-        self.default_dof_pos = np.asarray(DEFAULT_JOINT_ANGLES, dtype=np.float64)
+        self.default_dof_pos_host = np.asarray(DEFAULT_JOINT_ANGLES, dtype=np.float64)
+        self.default_dof_pos = self.arr.asarray(self.default_dof_pos_host)
         jnt_range = base_model.jnt_range[1 : 1 + NUM_JOINTS]
         mid, half = jnt_range.mean(axis=1), 0.5 * (jnt_range[:, 1] - jnt_range[:, 0])
         soft = half * cfg.rewards.soft_dof_pos_limit
         self.dof_limits = jnt_range.copy()
-        self.soft_dof_limits = np.stack([mid - soft, mid + soft], axis=1)
+        self.soft_dof_limits = self.arr.asarray(np.stack([mid - soft, mid + soft], axis=1))
         self.scan_points = scan_points() if cfg.height_scan else np.zeros((0, 2))
         if self.terrain is not None:
             grid = cfg.terrain_grid
             self.column_codes = column_types(cfg.terrain, grid.num_cols)
         self.num_obs = 48 + len(self.scan_points)
-        self._obs_buffer = np.empty((self.num_envs, self.num_obs))
+        self._obs_buffer = self.arr.zeros((self.num_envs, self.num_obs))
+        self._gravity = self.arr.asarray(np.broadcast_to([0.0, 0.0, -1.0], (self.num_envs, 3)))
+        self._forward = self.arr.asarray(np.broadcast_to([1.0, 0.0, 0.0], (self.num_envs, 3)))
+        self._qpos0 = self.arr.asarray(base_model.qpos0)
 
     def _allocate(self, n: int) -> None:
-        d = self.cfg.physics.decimation
-        self.state = np.zeros((n, self.nstate))
-        self.ctrl = np.zeros((n, d, NUM_JOINTS))
-        self.sensor = np.zeros((n, self.model.nsensordata))
-        self.actions = np.zeros((n, NUM_JOINTS))
-        self.last_actions = np.zeros((n, NUM_JOINTS))
-        self.dof_vel = np.zeros((n, NUM_JOINTS))
-        self.last_dof_vel = np.zeros((n, NUM_JOINTS))
-        self.commands = np.zeros((n, 4))  # vx, vy, yaw rate, heading
-        self.feet_air_time = np.zeros((n, 4))
-        self.last_contacts = np.zeros((n, 4), dtype=bool)
-        self.air_time_at_touchdown = np.zeros((n, 4))
-        self.first_contact = np.zeros((n, 4), dtype=bool)
-        self.episode_length = np.zeros(n, dtype=np.int64)
-        self.episode_sums = {name: np.zeros(n) for name in self.reward_term_names()}
+        d, z = self.cfg.physics.decimation, self.arr.zeros
+        self.state = z((n, self.nstate))
+        self.ctrl = z((n, d, NUM_JOINTS))
+        self.sensor = z((n, self.model.nsensordata))
+        self.actions = z((n, NUM_JOINTS))
+        self.last_actions = z((n, NUM_JOINTS))
+        self.dof_vel = z((n, NUM_JOINTS))
+        self.last_dof_vel = z((n, NUM_JOINTS))
+        self.commands = z((n, 4))  # vx, vy, yaw rate, heading
+        self.feet_air_time = z((n, 4))
+        self.last_contacts = z((n, 4), dtype=bool)
+        self.air_time_at_touchdown = z((n, 4))
+        self.first_contact = z((n, 4), dtype=bool)
+        self.episode_length = np.zeros(n, dtype=np.int64)  # host: resets and command resampling are found there
+        self.episode_sums = {name: z(n) for name in self.reward_term_names()}
+        # terrain tiles: host arrays (the curriculum runs there), mirrored in the env's space (_mirror_tiles)
         self.terrain_levels = np.zeros(n, dtype=np.int64)
         self.terrain_cols = np.zeros(n, dtype=np.int64)
         self.env_origins = np.zeros((n, 3))
         self.terrain_types = np.zeros(n, dtype=np.int16)
+        self.level_mirror, self.type_mirror = z(n, dtype=np.int64), z(n, dtype=np.int16)
         self.common_step_counter = 0
         self.fault_count = 0
-        self.state_record = sr.empty_record(n)
+        self.record = DeviceRecord(n, self.arr.device) if self.arr.is_torch else sr.empty_record(n)
         self.terminal_obs: TensorDict | None = None
         self.terminal_env_ids = np.zeros(0, dtype=np.int64)
         push_steps = self.cfg.domain_rand.push_interval_s / self.dt
         self.push_interval = max(1, int(math.ceil(push_steps)))
         self.resample_interval = max(1, int(self.cfg.commands.resampling_time_s / self.dt))
         self._init_noise_vec()
+        self._mirror_tiles()
 
     def reward_term_names(self) -> list[str]:
         return [k for k, v in self.cfg.rewards.scales.items() if v != 0.0]
@@ -157,10 +173,13 @@ class LocomotionEnv(VecEnv):
         vec[12:24] = nz.dof_pos
         vec[24:36] = nz.dof_vel * 0.05
         vec[48:] = nz.height * self.cfg.height_scan_scale
-        self.noise_vec = vec * nz.level
-        self.obs_scale = np.concatenate(
+        self.noise_vec = self.arr.asarray(vec * nz.level)
+        self.obs_scale = self.arr.asarray(np.concatenate(
             [np.full(3, 2.0), np.full(3, 0.25), np.ones(3), [2.0, 2.0, 0.25], np.ones(12), np.full(12, 0.05)]
-        )
+        ))  # fmt: skip
+        # observation noise on a torch space is drawn there; numpy's generator skips the same number of draws so
+        # that resets and commands stay the same as on the numpy env
+        self.noise_gen = torch.Generator(self.arr.device).manual_seed(self.seed) if self.arr.is_torch else None
 
     # ------------------------------------------------------------------------------------------ VecEnv
     @property
@@ -187,6 +206,21 @@ class LocomotionEnv(VecEnv):
         self.terrain_levels[:], self.terrain_cols[:] = levels, cols
         self.terrain_types[:] = self.column_codes[self.terrain_cols]
         self.env_origins[:] = self.terrain.env_origins(self.terrain_levels, self.terrain_cols)
+        self._mirror_tiles()
+
+    def _mirror_tiles(self) -> None:
+        """Copy the host's terrain levels and types into the env's space (the same arrays on numpy)."""
+        if self.arr.is_torch:
+            self.level_mirror.copy_(torch.from_numpy(self.terrain_levels))
+            self.type_mirror.copy_(torch.from_numpy(self.terrain_types))
+        else:
+            self.level_mirror, self.type_mirror = self.terrain_levels, self.terrain_types
+
+    @property
+    def state_record(self) -> dict[str, np.ndarray]:
+        """The record of the last step as numpy arrays (``sim/state_record.py``); on a torch space, mirrored
+        from the device in one copy the first time it is read after a step."""
+        return self.record.host() if self.arr.is_torch else self.record
 
     def _reset_all(self) -> TensorDict:
         self._reset_envs(np.arange(self.num_envs), curriculum=False)
@@ -196,10 +230,10 @@ class LocomotionEnv(VecEnv):
         return self.obs_buf
 
     def step(self, actions: torch.Tensor) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
-        clip = self.cfg.physics.clip_actions
-        a = actions.detach().to("cpu", torch.float64).numpy()
+        clip, xp = self.cfg.physics.clip_actions, self.arr.xp
+        a = self.arr.from_torch(actions)
         self.last_actions[:] = self.actions
-        np.clip(np.nan_to_num(a, nan=0.0, posinf=clip, neginf=-clip), -clip, clip, out=self.actions)
+        self.actions[:] = xp.clip(xp.nan_to_num(a, nan=0.0, posinf=clip, neginf=-clip), -clip, clip)
         self.ctrl[:] = (self.default_dof_pos + self.cfg.physics.action_scale * self.actions)[:, None, :]
         self._simulate()
 
@@ -209,19 +243,20 @@ class LocomotionEnv(VecEnv):
         self.common_step_counter += 1
 
         terminated = (
-            self.base_contact | (np.abs(self.roll) > self.cfg.max_roll) | (np.abs(self.pitch) > self.cfg.max_pitch)
+            self.base_contact | (xp.abs(self.roll) > self.cfg.max_roll) | (xp.abs(self.pitch) > self.cfg.max_pitch)
         )
-        time_outs = (self.episode_length >= self.max_episode_length) | faults
+        time_outs = self.arr.asarray(self.episode_length >= self.max_episode_length) | faults
         terminated &= ~faults
         dones = terminated | time_outs
 
         self._write_state_record(dones, time_outs)
         rewards = self._compute_rewards()
+        self.metrics["fell"] = terminated & ~time_outs
         rewards[faults] = 0.0
-        self.step_faults = faults
+        self.step_faults = self.host_faults
 
         extras: dict[str, Any] = {"log": {}}
-        done_ids = np.flatnonzero(dones)
+        done_ids = np.flatnonzero(self.arr.host(dones) if self.arr.is_torch else dones)
         if done_ids.size:
             self.terminal_obs = self._compute_observations(done_ids, noise=False)
             extras["log"] = self._episode_log(done_ids)
@@ -236,13 +271,14 @@ class LocomotionEnv(VecEnv):
         self.last_dof_vel[:] = self.dof_vel
         self.obs_buf = self._compute_observations()
 
-        extras["time_outs"] = torch.from_numpy(time_outs.copy()).to(self.device)
-        extras["log"]["Sim/faults"] = float(faults.sum())
-        self.fault_count += int(faults.sum())
+        extras["time_outs"] = self.arr.to_torch(time_outs, self.device, torch.bool)
+        num_faults = int(self.host_faults.sum())
+        extras["log"]["Sim/faults"] = float(num_faults)
+        self.fault_count += num_faults
         for hook in self.step_hooks:
             hook(self)
-        rew = torch.from_numpy(rewards.astype(np.float32)).to(self.device)
-        return self.obs_buf, rew, torch.from_numpy(dones.copy()).to(self.device), extras
+        rew = self.arr.to_torch(rewards, self.device)
+        return self.obs_buf, rew, self.arr.to_torch(dones, self.device, torch.bool), extras
 
     # ------------------------------------------------------------------------------------------ physics
     def _simulate(self) -> None:
@@ -253,15 +289,17 @@ class LocomotionEnv(VecEnv):
     def _detect_faults(self) -> np.ndarray:
         """Envs whose state went non-finite or huge, or that MuJoCo itself reset after a bad QACC warning."""
         expected_time = ROLLOUT_CLOCK + self.cfg.physics.decimation * self.cfg.physics.sim_dt
-        finite = np.isfinite(self.state).all(axis=1) & np.isfinite(self.sensor).all(axis=1)
-        bounded = np.abs(np.nan_to_num(self.state[:, ST_QVEL], nan=np.inf)).max(axis=1) < MAX_FINITE_QVEL
-        clock_ok = np.abs(self.state[:, ST_TIME] - expected_time) < 1e-6
+        xp, state = self.arr.xp, self.state
+        finite = xp.isfinite(state).all(axis=1) & xp.isfinite(self.sensor).all(axis=1)
+        bounded = xp.amax(xp.abs(xp.nan_to_num(state[:, ST_QVEL], nan=math.inf)), axis=1) < MAX_FINITE_QVEL
+        clock_ok = xp.abs(state[:, ST_TIME] - expected_time) < 1e-6
         faults = ~(finite & bounded & clock_ok)
-        if faults.any():
+        self.host_faults = self.arr.host(faults) if self.arr.is_torch else faults
+        if self.host_faults.any():
             # Give faulted envs a harmless placeholder state; they are reset in this step.
-            self.state[faults, ST_QPOS] = self.model.qpos0
-            self.state[faults, 1 + 2] = self.cfg.physics.init_base_height
-            self.state[faults, ST_QVEL] = 0.0
+            state[faults, ST_QPOS] = self._qpos0
+            state[faults, 1 + 2] = self.cfg.physics.init_base_height
+            state[faults, ST_QVEL] = 0.0
             self.sensor[faults] = 0.0
         return faults
 
@@ -271,34 +309,33 @@ class LocomotionEnv(VecEnv):
         self.base_pos = qpos[:, 0:3]
         self.base_quat = qpos[:, 3:7]
         self.dof_pos = qpos[:, QPOS_JOINTS]
-        self.dof_vel = qvel[:, QVEL_JOINTS].copy()
+        self.dof_vel = self.arr.copy(qvel[:, QVEL_JOINTS])
         self.base_lin_vel = rotate_inverse(self.base_quat, qvel[:, 0:3])
-        self.base_ang_vel = qvel[:, 3:6].copy()  # MuJoCo's free-joint angular velocity is in the body frame
-        gravity = np.broadcast_to(np.array([0.0, 0.0, -1.0]), (self.num_envs, 3))
-        self.projected_gravity = rotate_inverse(self.base_quat, gravity)
+        self.base_ang_vel = self.arr.copy(qvel[:, 3:6])  # MuJoCo's free-joint angular velocity: body frame
+        self.projected_gravity = rotate_inverse(self.base_quat, self._gravity)
         self.roll, self.pitch, self.yaw = euler_rpy(self.base_quat)
         sensor = self.sensor
         self.foot_forces = -sensor[:, SENSORS.foot_force].reshape(-1, 4, 3)  # force on the foot
         body_forces = sensor[:, SENSORS.body_force].reshape(-1, 8, 3)
-        self.collision_count = (np.linalg.norm(body_forces, axis=2) > 0.1).sum(axis=1)
-        self.base_contact = np.linalg.norm(sensor[:, SENSORS.base_force], axis=1) > 1.0
+        self.collision_count = (norm(body_forces, axis=2) > 0.1).sum(axis=1)
+        self.base_contact = norm(sensor[:, SENSORS.base_force], axis=1) > 1.0
         self.torques = sensor[:, SENSORS.actuator_force]
         self.foot_contact = self.foot_forces[:, :, 2] > 1.0
-        fxy = np.linalg.norm(self.foot_forces[:, :, :2], axis=2)
-        self.stumbles = (fxy > 5.0 * np.abs(self.foot_forces[:, :, 2])).sum(axis=1)
+        fxy = norm(self.foot_forces[:, :, :2], axis=2)
+        self.stumbles = (fxy > 5.0 * self.arr.xp.abs(self.foot_forces[:, :, 2])).sum(axis=1)
         ground = self.terrain.height_at(self.base_pos[:, :2]) if self.terrain is not None else 0.0
         self.base_height = self.base_pos[:, 2] - ground
 
     # ------------------------------------------------------------------------------------------ rewards
     def _update_air_time(self) -> None:
         contact_filt = self.foot_contact | self.last_contacts
-        self.last_contacts = self.foot_contact.copy()
+        self.last_contacts = self.arr.copy(self.foot_contact)
         self.first_contact = (self.feet_air_time > 0.0) & contact_filt
         self.feet_air_time += self.dt
-        self.air_time_at_touchdown = self.feet_air_time.copy()
+        self.air_time_at_touchdown = self.arr.copy(self.feet_air_time)
         self.feet_air_time *= ~contact_filt
 
-    def _compute_rewards(self) -> np.ndarray:
+    def _compute_rewards(self) -> Array:
         self._update_air_time()
         self.metrics = {
             "lin_vel_tracking": tracking_lin_vel(self),
@@ -308,20 +345,20 @@ class LocomotionEnv(VecEnv):
         self.metrics["expert_reward"] = total  # per step, dt-scaled: the paper's "eval reward", whatever PPO sees
         for name, value in self.reward_fn.last_terms.items():
             self.episode_sums[name] += value
-        return np.nan_to_num(total, nan=0.0, posinf=0.0, neginf=0.0)
+        return self.arr.xp.nan_to_num(total, nan=0.0, posinf=0.0, neginf=0.0)
 
     def _episode_log(self, ids: np.ndarray) -> dict[str, float]:
-        log = {}
+        log, index = {}, self.arr.index(ids)
         for name, sums in self.episode_sums.items():
-            log[f"Episode_Reward/{name}"] = float(sums[ids].mean() / self.cfg.episode_length_s)
-            sums[ids] = 0.0
+            log[f"Episode_Reward/{name}"] = float(sums[index].mean() / self.cfg.episode_length_s)
+            sums[index] = 0.0
         if self.terrain is not None:
             log["Curriculum/terrain_level"] = float(self.terrain_levels.mean())
         log["Episode/length_s"] = float(self.episode_length[ids].mean() * self.dt)
         return log
 
-    def _write_state_record(self, dones: np.ndarray, time_outs: np.ndarray) -> None:
-        rec = self.state_record
+    def _write_state_record(self, dones: Array, time_outs: Array) -> None:
+        rec = self.record
         rec["base_lin_vel"][:] = self.base_lin_vel
         rec["base_ang_vel"][:] = self.base_ang_vel
         rec["commands"][:] = self.commands[:, :3]
@@ -329,22 +366,26 @@ class LocomotionEnv(VecEnv):
         rec["base_height"][:] = self.base_height
         rec["roll"][:] = self.roll
         rec["pitch"][:] = self.pitch
-        rec["action_change"][:] = np.abs(self.actions - self.last_actions).sum(axis=1)
+        rec["action_change"][:] = self.arr.xp.abs(self.actions - self.last_actions).sum(axis=1)
         rec["stumble"][:] = self.stumbles
         rec["collision"][:] = self.collision_count
-        rec["terrain_type"][:] = self.terrain_types
-        rec["terrain_level"][:] = self.terrain_levels
+        rec["terrain_type"][:] = self.type_mirror
+        rec["terrain_level"][:] = self.level_mirror
         rec["done"][:] = dones
         rec["time_out"][:] = time_outs
-        rec["episode_step"][:] = self.episode_length
+        rec["episode_step"][:] = self.arr.asarray(self.episode_length)
         rec["qpos"][:] = self.state[:, ST_QPOS]
+        if self.arr.is_torch:
+            self.record.written()
 
     # ------------------------------------------------------------------------------------------ resets
     def _reset_envs(self, ids: np.ndarray, curriculum: bool) -> None:
-        n = ids.size
+        n, index, arr = ids.size, self.arr.index(ids), self.arr
         if curriculum:
-            distance = np.linalg.norm(self.base_pos[ids, :2] - self.env_origins[ids, :2], axis=1)
-            cmd_norm = np.linalg.norm(self.commands[ids, :2], axis=1)
+            base_xy = arr.host(self.base_pos[index, :2]) if arr.is_torch else self.base_pos[ids, :2]
+            cmd_xy = arr.host(self.commands[index, :2]) if arr.is_torch else self.commands[ids, :2]
+            distance = np.linalg.norm(base_xy - self.env_origins[ids, :2], axis=1)
+            cmd_norm = np.linalg.norm(cmd_xy, axis=1)
             grid = self.cfg.terrain_grid
             levels = update_levels(
                 self.terrain_levels[ids],
@@ -357,46 +398,50 @@ class LocomotionEnv(VecEnv):
             )
             self.terrain_levels[ids] = levels
             self.env_origins[ids] = self.terrain.env_origins(levels, self.terrain_cols[ids])
+            self._mirror_tiles()
         qpos = np.zeros((n, 19))
         qpos[:, 0:3] = self.env_origins[ids]
         if self.terrain is not None:
             qpos[:, 0:2] += self.rng.uniform(-self.cfg.reset_xy_range, self.cfg.reset_xy_range, size=(n, 2))
         qpos[:, 2] += self.cfg.physics.init_base_height
         qpos[:, 3] = 1.0
-        qpos[:, QPOS_JOINTS] = self.default_dof_pos * self.rng.uniform(0.5, 1.5, size=(n, NUM_JOINTS))
+        default = self.default_dof_pos_host
+        qpos[:, QPOS_JOINTS] = default * self.rng.uniform(0.5, 1.5, size=(n, NUM_JOINTS))
         qpos[:, QPOS_JOINTS] = np.clip(qpos[:, QPOS_JOINTS], self.dof_limits[:, 0], self.dof_limits[:, 1])
         qvel = np.zeros((n, 18))
         vr = self.cfg.reset_base_vel_range
         qvel[:, QVEL_BASE] = self.rng.uniform(-vr, vr, size=(n, 6))
-        self.state[ids, ST_TIME] = ROLLOUT_CLOCK
-        self.state[ids, ST_QPOS] = qpos
-        self.state[ids, ST_QVEL] = qvel
-        self.sensor[ids] = 0.0
-        self.actions[ids] = 0.0
-        self.last_actions[ids] = 0.0
-        self.last_dof_vel[ids] = 0.0
-        self.feet_air_time[ids] = 0.0
-        self.last_contacts[ids] = False
+        self.state[index, ST_TIME] = ROLLOUT_CLOCK
+        self.state[index, ST_QPOS] = arr.asarray(qpos)
+        self.state[index, ST_QVEL] = arr.asarray(qvel)
+        for buffer in (self.sensor, self.actions, self.last_actions, self.last_dof_vel, self.feet_air_time):
+            buffer[index] = 0.0
+        self.last_contacts[index] = False
         self.episode_length[ids] = 0
         for sums in self.episode_sums.values():
-            sums[ids] = 0.0
+            sums[index] = 0.0
         self._resample_commands(ids)
 
     def _resample_commands(self, ids: np.ndarray) -> None:
-        c, n = self.cfg.commands, ids.size
+        c, n, index = self.cfg.commands, ids.size, self.arr.index(ids)
         if self.fixed_command is not None:
-            self.commands[ids, 0], self.commands[ids, 1], self.commands[ids, 3] = self.fixed_command
+            vx, vy, heading = self.fixed_command
+            self.commands[index, 0], self.commands[index, 1], self.commands[index, 3] = vx, vy, heading
             if not c.heading_command:
-                self.commands[ids, 2] = 0.0
+                self.commands[index, 2] = 0.0
             return
-        self.commands[ids, 0] = self.rng.uniform(*c.lin_vel_x, size=n)
-        self.commands[ids, 1] = self.rng.uniform(*c.lin_vel_y, size=n)
+        drawn = np.zeros((n, 4))
+        drawn[:, 0] = self.rng.uniform(*c.lin_vel_x, size=n)
+        drawn[:, 1] = self.rng.uniform(*c.lin_vel_y, size=n)
         if c.heading_command:
-            self.commands[ids, 3] = self.rng.uniform(*c.heading, size=n)
+            drawn[:, 3] = self.rng.uniform(*c.heading, size=n)
+            drawn[:, 2] = self.arr.host(self.commands[index, 2])  # the heading sets it
         else:
-            self.commands[ids, 2] = self.rng.uniform(*c.ang_vel_yaw, size=n)
-        small = np.linalg.norm(self.commands[ids, :2], axis=1) <= c.zero_below
-        self.commands[ids[small], :2] = 0.0
+            drawn[:, 2] = self.rng.uniform(*c.ang_vel_yaw, size=n)
+            drawn[:, 3] = self.arr.host(self.commands[index, 3])
+        small = np.linalg.norm(drawn[:, :2], axis=1) <= c.zero_below
+        drawn[small, :2] = 0.0
+        self.commands[index] = self.arr.asarray(drawn)
 
     def _update_commands(self) -> None:
         due = np.flatnonzero((self.episode_length % self.resample_interval == 0) & (self.episode_length > 0))
@@ -407,49 +452,58 @@ class LocomotionEnv(VecEnv):
     def _apply_heading(self) -> None:
         """Heading mode: yaw-rate command = clip(0.5 * wrap(heading_cmd - heading))."""
         if self.cfg.commands.heading_command:
-            forward = rotate(self.base_quat, np.broadcast_to(np.array([1.0, 0.0, 0.0]), (self.num_envs, 3)))
-            heading = np.arctan2(forward[:, 1], forward[:, 0])
+            xp = self.arr.xp
+            forward = rotate(self.base_quat, self._forward)
+            heading = xp.atan2(forward[:, 1], forward[:, 0])
             lo, hi = self.cfg.commands.ang_vel_yaw
-            self.commands[:, 2] = np.clip(0.5 * wrap_to_pi(self.commands[:, 3] - heading), lo, hi)
+            self.commands[:, 2] = xp.clip(0.5 * wrap_to_pi(self.commands[:, 3] - heading), lo, hi)
 
     def _push_robots(self) -> None:
         dr = self.cfg.domain_rand
         self.pushed = dr.push_robots and self.common_step_counter % self.push_interval == 0
         if self.pushed:
             v = dr.max_push_vel_xy
-            self.state[:, ST_QVEL.start : ST_QVEL.start + 2] = self.rng.uniform(-v, v, size=(self.num_envs, 2))
+            push = self.rng.uniform(-v, v, size=(self.num_envs, 2))
+            self.state[:, ST_QVEL.start : ST_QVEL.start + 2] = self.arr.asarray(push)
 
     # ------------------------------------------------------------------------------------------ observations
     def _compute_observations(self, ids: np.ndarray | None = None, noise: bool = True) -> TensorDict:
         clean = self._clean_observations(ids)
-        critic = torch.from_numpy(clean.astype(np.float32))
+        arr = self.arr
+        critic = arr.to_torch(clean, self.device)
         if noise and self.cfg.noise.enabled:
-            noisy = self.rng.uniform(-1.0, 1.0, size=clean.shape)
-            np.multiply(noisy, self.noise_vec, out=noisy)
-            policy = torch.from_numpy(np.add(noisy, clean, out=noisy).astype(np.float32))
+            if arr.is_torch:
+                noisy = arr.uniform(self.noise_gen, tuple(clean.shape))
+                skip_uniform_draws(self.rng, noisy.numel())  # the draws the numpy env takes here
+            else:
+                noisy = self.rng.uniform(-1.0, 1.0, size=clean.shape)
+            noisy *= self.noise_vec
+            noisy += clean
+            policy = arr.to_torch(noisy, self.device)
         else:
             policy = critic
         batch = critic.shape[0]
         return TensorDict({"policy": policy, "critic": critic}, batch_size=[batch], device=self.device)
 
-    def _clean_observations(self, ids: np.ndarray | None) -> np.ndarray:
+    def _clean_observations(self, ids: np.ndarray | None) -> Array:
         """Scaled, clipped observations (float64) written into a reused buffer (valid until the next call)."""
-        sel = slice(None) if ids is None else ids
+        sel = slice(None) if ids is None else self.arr.index(ids)
         n = self.num_envs if ids is None else len(ids)
-        buf = self._obs_buffer[:n]
+        buf, xp = self._obs_buffer[:n], self.arr.xp
         for (lo, hi), value in zip(OBS_SLICES, self._proprio_parts(sel), strict=True):
             buf[:, lo:hi] = value
-        np.multiply(buf[:, :36], self.obs_scale, out=buf[:, :36])
+        buf[:, :36] *= self.obs_scale
         buf[:, 36:48] = self.actions[sel]
         if len(self.scan_points):
             heights = self.terrain.sample_heights(self.base_pos[sel, :2], self.yaw[sel], self.scan_points)
             scan = buf[:, 48:]
-            np.subtract(self.base_pos[sel, 2:3] - self.cfg.height_scan_offset, heights, out=scan)
-            np.multiply(np.clip(scan, -1.0, 1.0, out=scan), self.cfg.height_scan_scale, out=scan)
+            scan[:] = (self.base_pos[sel, 2:3] - self.cfg.height_scan_offset) - heights
+            scan[:] = xp.clip(scan, -1.0, 1.0) * self.cfg.height_scan_scale
         clip = self.cfg.physics.clip_observations
-        return np.clip(buf, -clip, clip, out=buf)
+        buf[:] = xp.clip(buf, -clip, clip)
+        return buf
 
-    def _proprio_parts(self, sel: slice | np.ndarray) -> tuple[np.ndarray, ...]:
+    def _proprio_parts(self, sel: slice | Array) -> tuple[Array, ...]:
         """The unscaled proprioceptive blocks, in ``OBS_SLICES`` order."""
         return (
             self.base_lin_vel[sel],
@@ -494,25 +548,40 @@ class LocomotionEnv(VecEnv):
     def hold_yaw_rate(self, yaw_rate: float) -> TensorDict:
         """Keep a fixed yaw-rate command (without heading mode ``fix_commands`` zeroes it at every resample);
         call after every step. Returns the observations, recomputed if the command changed."""
-        if np.any(self.commands[:, 2] != yaw_rate):
+        if bool((self.commands[:, 2] != yaw_rate).any()):
             self.commands[:, 2] = yaw_rate
             self.obs_buf = self._compute_observations()
         return self.obs_buf
 
     def inject_fault(self, env_ids: np.ndarray) -> None:
         """Corrupt the state of ``env_ids`` with NaN (for tests and fault drills)."""
-        self.state[np.asarray(env_ids), ST_QVEL] = np.nan
+        self.state[self.arr.index(np.asarray(env_ids, dtype=np.int64)), ST_QVEL] = math.nan
 
     def close(self) -> None:
         """Stop the physics (the C rollout's thread pool)."""
         self.physics.close()
 
 
-def make_vec_env(terrain: str, num_envs: int, seed: int = 0, device: str = "cpu", **overrides: Any) -> LocomotionEnv:
+def make_vec_env(
+    terrain: str, num_envs: int, seed: int = 0, device: str = "cpu", arrays: str = "auto", **overrides: Any
+) -> LocomotionEnv:
     """Build the batched Go2 env on ``terrain`` (plane, waves, stairs, obstacles) with ``num_envs`` robots.
 
     ``overrides`` set ``EnvConfig`` fields, nested with dicts or dotted keys, e.g.
-    ``make_vec_env("plane", 64, noise={"enabled": False}, **{"physics.num_threads": 1})``.
+    ``make_vec_env("plane", 64, noise={"enabled": False}, **{"physics.num_threads": 1})``; ``arrays`` picks the
+    namespace of the env's arithmetic (``LocomotionEnv``).
     """
     cfg = make_env_config(terrain, num_envs, **overrides)
-    return LocomotionEnv(cfg, seed=seed, device=device)
+    return LocomotionEnv(cfg, seed=seed, device=device, arrays=arrays)
+
+
+def _array_space(arrays: str, backend: str, device: torch.device) -> ArraySpace:
+    """numpy beside C MuJoCo, torch on ``device`` beside Warp (its physics runs there); "torch" with C MuJoCo
+    means CPU tensors (the rollout reads them as numpy views)."""
+    if arrays not in ARRAY_KINDS:
+        raise ConfigError(f"unknown env arrays {arrays!r}: choose one of {', '.join(ARRAY_KINDS)}")
+    if backend == "warp":
+        if arrays == "numpy":
+            raise ConfigError("the warp backend keeps the env's arrays on its device: arrays='numpy' is not offered")
+        return ArraySpace("torch", device)
+    return ArraySpace("torch", "cpu") if arrays == "torch" else ArraySpace("numpy")

@@ -8,7 +8,8 @@ Two backends behind one interface (``Physics``), chosen by ``PhysicsConfig.backe
   float32, on the CPU device (tests) or CUDA; per-world friction.
 
 Both read and write the env's full physics state rows ``[time, qpos, qvel]`` and return the sensors after the
-last sub-step, so everything above the physics is shared.
+last sub-step, so everything above the physics is shared: numpy arrays for the C rollout (``TorchOnHost`` hands
+it CPU tensors as their numpy views), torch tensors on Warp's device for Warp (``sim/arrays.py``).
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from typing import Protocol
 
 import mujoco
 import numpy as np
+import torch
 from mujoco import rollout as mj_rollout
 
 from mapl.errors import ConfigError
@@ -56,6 +58,20 @@ class RolloutPhysics:
         self.rollout.close()
 
 
+class TorchOnHost:
+    """The C rollout for an env whose arrays are CPU torch tensors: numpy views in, tensor views out."""
+
+    def __init__(self, physics: RolloutPhysics):
+        self.physics = physics
+
+    def step(self, state: torch.Tensor, ctrl: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        out_state, out_sensor = self.physics.step(state.numpy(), ctrl.numpy())
+        return torch.from_numpy(out_state), torch.from_numpy(out_sensor)
+
+    def close(self) -> None:
+        self.physics.close()
+
+
 def require_backend(backend: str) -> None:
     """Fail early, in one line, when ``backend`` cannot run here (its extra is not installed)."""
     if backend == "warp":
@@ -66,12 +82,14 @@ def require_backend(backend: str) -> None:
 
 def make_physics(
     backend: str, model: mujoco.MjModel, models: list[mujoco.MjModel], env_friction: np.ndarray, num_threads: int,
-    decimation: int, device: str,
+    decimation: int, device: str, torch_arrays: bool = False,
 ) -> Physics:  # fmt: skip
     """The backend named by ``backend`` for these envs (``models``: one per env, for the C rollout;
-    ``env_friction``: each env's ground friction, for Warp's per-world model field)."""
+    ``env_friction``: each env's ground friction, for Warp's per-world model field). The C rollout takes numpy
+    arrays, or CPU torch tensors with ``torch_arrays``; Warp takes torch tensors on ``device``."""
     if backend == "mujoco":
-        return RolloutPhysics(models, num_threads, decimation)
+        physics = RolloutPhysics(models, num_threads, decimation)
+        return TorchOnHost(physics) if torch_arrays else physics
     if backend == "warp":
         from mapl.sim.warp_physics import WarpPhysics
 

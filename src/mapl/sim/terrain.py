@@ -38,6 +38,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import torch
 
 from mapl.errors import ConfigError
 
@@ -195,6 +196,7 @@ class Terrain:
 
         self._heights = self.height_raw.astype(np.float32) * np.float32(vs)  # metres
         self._min3: np.ndarray | None = None  # flat min-of-three-neighbours field, built on first query
+        self._min3_on: dict[torch.device, torch.Tensor] = {}  # its copy on each torch device queried
         self._scan = ScanWorkspace()
 
     # ----------------------------------------------------------------------------------------- tiles
@@ -233,6 +235,8 @@ class Terrain:
         Points map to sample ``floor((p + border) / hs)``, clipped to the field (so outside points take the
         edge); the result is the minimum of samples (px, py), (px + 1, py) and (px, py + 1).
         """
+        if isinstance(xy, torch.Tensor):
+            return self._heights_xy_torch(xy[..., 0], xy[..., 1])
         xy = np.asarray(xy)
         return self._heights_xy(xy[..., 0], xy[..., 1])
 
@@ -240,7 +244,7 @@ class Terrain:
     def heights(self) -> np.ndarray:
         """Heights (m) per sample, ``(nx, ny)`` float32. Handing the array out may mean it is about to be
         written (tests edit it), so this drops the cached neighbour minimum; it is rebuilt on the next query."""
-        self._min3 = None
+        self._min3, self._min3_on = None, {}
         return self._heights
 
     def _min3_flat(self) -> np.ndarray:
@@ -260,12 +264,29 @@ class Terrain:
         py = np.clip(np.floor((y + b) * inv), 0, ny - 2).astype(np.intp)
         return np.take(self._min3_flat(), px * ny + py)
 
+    def _heights_xy_torch(self, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+        """``_heights_xy`` on torch tensors, on their device (the Warp backend): the same operations."""
+        inv, b = 1.0 / self.cfg.horizontal_scale, self.cfg.border_size
+        nx, ny = self._heights.shape
+        px = torch.clip(torch.floor((x + b) * inv), 0, nx - 2).long()
+        py = torch.clip(torch.floor((y + b) * inv), 0, ny - 2).long()
+        field = self._min3_on.get(x.device)
+        if field is None:
+            field = self._min3_on[x.device] = torch.from_numpy(self._min3_flat()).to(x.device)
+        return field[px * ny + py]
+
     def sample_heights(self, base_xy: np.ndarray, base_yaw: np.ndarray, points: np.ndarray) -> np.ndarray:
         """Heights (N, P) at base-frame ``points`` (P, 2) turned by ``base_yaw`` (N,) about ``base_xy`` (N,2).
 
         Equivalent to Legged Gym's ``quat_apply_yaw(base_quat, points) + base_pos`` followed by ``height_at``,
         with the same floating-point operations in the same order (so the same cells), in reused buffers.
+        Torch tensors are sampled on their device by the same operations.
         """
+        if isinstance(base_xy, torch.Tensor):
+            c, s = torch.cos(base_yaw)[:, None], torch.sin(base_yaw)[:, None]
+            pts = torch.from_numpy(np.asarray(points, dtype=np.float64)).to(base_xy.device)
+            px, py = pts[None, :, 0], pts[None, :, 1]
+            return self._heights_xy_torch(c * px - s * py + base_xy[:, 0:1], s * px + c * py + base_xy[:, 1:2])
         w = self._scan.get(len(base_yaw), len(points))
         c, s = np.cos(base_yaw)[:, None], np.sin(base_yaw)[:, None]
         px, py = points[None, :, 0], points[None, :, 1]

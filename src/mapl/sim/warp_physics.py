@@ -3,13 +3,15 @@
 The same MjModel as the C backend; each world gets its env's ground friction through Warp's batched
 ``geom_friction`` field. Warp never resets a world itself (C MuJoCo does on a bad acceleration), so the env's
 fault check sees the NaN or huge state and a faulted world's warm start is cleared here. On CUDA the
-``decimation`` sub-steps are captured once in a CUDA graph. States and sensors cross to numpy each policy step
-(on CUDA a device-host copy): everything above the physics is shared with the C backend.
+``decimation`` sub-steps are captured once in a CUDA graph. The env's state and sensors are float64 torch tensors
+on the same device (``sim/arrays.py``), copied into and out of Warp's float32 arrays through zero-copy torch
+views (``wp.to_torch``): nothing crosses to the host.
 """
 
 from __future__ import annotations
 
 import numpy as np
+import torch
 
 from mapl.errors import ConfigError
 from mapl.sim.physics import ST_QPOS, ST_QVEL, ST_TIME
@@ -53,41 +55,50 @@ class WarpPhysics:
             quiet = mjw.OverflowType.ITERATIONS | mjw.OverflowType.LS_ITERATIONS
             self.m.opt.warn_overflow = int(sum(mjw.OverflowType)) & ~int(quiet)
             self.d = mjw.make_data(model, nworld=n, nconmax=NCONMAX, njmax=NJMAX)
+        names = ("qpos", "qvel", "time", "ctrl", "sensordata", "qacc_warmstart")
+        self.view = {name: wp.to_torch(getattr(self.d, name)) for name in names}
+        self.torch_device = self.view["qpos"].device
         self._graph = None
 
     def _substeps(self) -> None:
         for _ in range(self.decimation):
             self.mjw.step(self.m, self.d)
 
-    def step(self, state: np.ndarray, ctrl: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        wp, d = self.wp, self.d
-        d.qpos.assign(state[:, ST_QPOS].astype(np.float32))
-        d.qvel.assign(state[:, ST_QVEL].astype(np.float32))
-        d.time.assign(state[:, ST_TIME].astype(np.float32))
-        if not (ctrl == ctrl[:, :1]).all():
-            raise ConfigError("the warp backend holds one control over the decimation sub-steps")
-        d.ctrl.assign(ctrl[:, 0].astype(np.float32))
+    def step(self, state: torch.Tensor, ctrl: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Advance the (n, nstate) float64 ``state`` tensor on Warp's device; device-to-device copies only."""
+        wp, view = self.wp, self.view
+        view["qpos"].copy_(state[:, ST_QPOS])
+        view["qvel"].copy_(state[:, ST_QVEL])
+        view["time"].copy_(state[:, ST_TIME])
+        view["ctrl"].copy_(ctrl[:, 0])  # the env holds one target over the sub-steps
         with wp.ScopedDevice(self.device):
             if self.device.is_cuda:
-                if self._graph is None:
-                    self._substeps()  # compile and warm up before the capture
-                    with wp.ScopedCapture() as capture:
-                        self._substeps()
-                    self._graph = capture.graph
-                wp.capture_launch(self._graph)
+                self._launch_graph()
             else:
                 self._substeps()
-        out = np.empty_like(state)
+        out = torch.empty_like(state)
         out[:, ST_TIME] = state[:, ST_TIME] + self.decimation * self.dt  # float64: the env checks the clock
-        out[:, ST_QPOS] = d.qpos.numpy()
-        out[:, ST_QVEL] = d.qvel.numpy()
-        sensor = d.sensordata.numpy().astype(np.float64)
-        bad = ~(np.isfinite(out).all(axis=1) & np.isfinite(sensor).all(axis=1))
-        if bad.any():  # the env resets these envs; clear what Warp would carry into their next step
-            warm = d.qacc_warmstart.numpy()
-            warm[bad] = 0.0
-            d.qacc_warmstart.assign(warm)
+        out[:, ST_QPOS] = view["qpos"]
+        out[:, ST_QVEL] = view["qvel"]
+        sensor = view["sensordata"].to(torch.float64)
+        bad = ~(torch.isfinite(out).all(dim=1) & torch.isfinite(sensor).all(dim=1))
+        view["qacc_warmstart"][bad] = 0.0  # the env resets these envs; clear what Warp would carry on
         return out, sensor
+
+    def _launch_graph(self) -> None:
+        """The sub-steps as one CUDA graph (captured on the first call), ordered after torch's work and before
+        torch's next (Warp and torch each keep their own stream)."""
+        wp = self.wp
+        torch_stream = wp.stream_from_torch(torch.cuda.current_stream(self.torch_device))
+        warp_stream = wp.get_stream(self.device)
+        warp_stream.wait_stream(torch_stream)
+        if self._graph is None:
+            self._substeps()  # compile and warm up before the capture
+            with wp.ScopedCapture() as capture:
+                self._substeps()
+            self._graph = capture.graph
+        wp.capture_launch(self._graph)
+        torch_stream.wait_stream(warp_stream)
 
     def close(self) -> None:
         self._graph = None

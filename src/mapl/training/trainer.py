@@ -27,6 +27,7 @@ from mapl.config.run import RunConfig
 from mapl.errors import MaplError
 from mapl.run_folder import RunFolder
 from mapl.scoring.train import torch_threads
+from mapl.sim.arrays import as_float
 from mapl.sim.locomotion import LocomotionEnv
 from mapl.training import run_dir as rd
 from mapl.training.checkpoints import load_into_runner, save_checkpoint
@@ -73,23 +74,27 @@ class IterationMetrics:
         self.steps = 0
 
     def update(self, env: LocomotionEnv) -> None:
-        lin, ang = env.metrics["lin_vel_tracking"], env.metrics["ang_vel_tracking"]
-        weight = (env.terrain_levels + 1) / self.num_rows if self.weighted else 1.0
-        self.sums["lin_vel_tracking"] += float(lin.mean())
-        self.sums["ang_vel_tracking"] += float(ang.mean())
-        self.sums["lin_vel_tracking_weighted"] += float(np.mean(lin * weight))
-        self.sums["ang_vel_tracking_weighted"] += float(np.mean(ang * weight))
-        self.sums["terrain_level"] += float(env.terrain_levels.mean())
-        self.sums["base_height"] += float(env.base_height.mean())
-        self.sums["expert_reward"] += float(env.metrics["expert_reward"].mean())
-        record = env.state_record
-        falls = np.asarray(record["done"], bool) & ~np.asarray(record["time_out"], bool)
-        self.sums["falls_per_min"] += float(falls.mean()) * 60.0 / env.cfg.policy_dt
+        """Add this step's means; on a torch env they stay 0-d tensors on its device until ``means``."""
+        metrics = env.metrics
+        lin, ang = metrics["lin_vel_tracking"], metrics["ang_vel_tracking"]
+        weight = (env.level_mirror + 1) / self.num_rows if self.weighted else 1.0
+        step = {
+            "lin_vel_tracking": lin.mean(),
+            "ang_vel_tracking": ang.mean(),
+            "lin_vel_tracking_weighted": (lin * weight).mean(),
+            "ang_vel_tracking_weighted": (ang * weight).mean(),
+            "terrain_level": env.terrain_levels.mean(),
+            "base_height": env.base_height.mean(),
+            "expert_reward": metrics["expert_reward"].mean(),
+            "falls_per_min": as_float(metrics["fell"]).mean() * 60.0 / env.cfg.policy_dt,
+        }
+        for name, value in step.items():
+            self.sums[name] = self.sums[name] + value
         self.steps += 1
 
     def means(self) -> dict[str, float]:
         n = max(self.steps, 1)
-        return {k: v / n for k, v in self.sums.items()}
+        return {k: float(v) / n for k, v in self.sums.items()}
 
 
 def rollout_fit(storage: Any) -> dict[str, float]:

@@ -28,6 +28,7 @@ from tensordict import TensorDict
 
 from mapl.config.run import RunConfig
 from mapl.errors import ConfigError, MaplError
+from mapl.sim.arrays import host
 from mapl.sim.locomotion import ST_QPOS, ST_QVEL, LocomotionEnv
 from mapl.sim.scene import robot_xml
 from mapl.sim.terrain import Terrain
@@ -435,7 +436,7 @@ def render_video(
     light_offset = -model.light_dir * (LIGHT_HEIGHT / np.maximum(-model.light_dir[:, 2:3], 1e-3))
     data = mujoco.MjData(model)
     if window is not None:
-        window.follow(model, data, env.state[0, ST_QPOS][:2])
+        window.follow(model, data, host(env.state[0, ST_QPOS])[:2])
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     partial = out.with_name(out.stem + ".partial" + out.suffix)
@@ -459,7 +460,7 @@ def render_video(
                 commands[i] = env.state_record["commands"][0]
                 measured[i] = np.mean(history, axis=0)
                 t0 = time.perf_counter()
-                data.qpos[:], data.qvel[:] = env.state[0, ST_QPOS], env.state[0, ST_QVEL]
+                data.qpos[:], data.qvel[:] = host(env.state[0, ST_QPOS]), host(env.state[0, ST_QVEL])
                 if window is not None and window.follow(model, data, data.qpos[:2]):
                     renderer.upload_hfield(model.hfield("window").id)
                 model.light_pos[:] = data.qpos[:3] + light_offset
