@@ -34,6 +34,9 @@ def test_torch_arithmetic_gives_the_numpy_envs_numbers(terrain):
         assert extras_a["log"] == pytest.approx(extras_b["log"], rel=1e-12)  # torch's mean sums in its order
         for name, value in a.state_record.items():
             np.testing.assert_array_equal(value, b.state_record[name], err_msg=name)
+        record = a.state_record  # a fall: an episode that ended but not by its time limit
+        np.testing.assert_array_equal(a.metrics["fell"], (record["done"] == 1) & (record["time_out"] == 0))
+        np.testing.assert_array_equal(a.metrics["fell"], host(b.metrics["fell"]))
         resets += int(done_a.sum())
     assert resets >= 32  # time-outs at least
     np.testing.assert_array_equal(a.commands, host(b.commands))  # numpy's draws stay aligned past the noise

@@ -30,9 +30,8 @@ def test_difficulty_weighting_is_r_times_level_plus_one_over_rows():
     metrics = IterationMetrics(num_rows=10, weighted=True)
     env = types.SimpleNamespace(
         metrics={"lin_vel_tracking": np.array([1.0, 0.5]), "ang_vel_tracking": np.array([0.2, 0.2]),
-                 "expert_reward": np.array([0.1, 0.3])},
-        terrain_levels=np.array([0, 9]), base_height=np.array([0.3, 0.3]),
-        state_record={"done": np.array([True, False]), "time_out": np.array([False, False])},
+                 "expert_reward": np.array([0.1, 0.3]), "fell": np.array([True, False])},
+        terrain_levels=np.array([0, 9]), level_mirror=np.array([0, 9]), base_height=np.array([0.3, 0.3]),
         cfg=types.SimpleNamespace(policy_dt=0.02),
     )  # fmt: skip
     metrics.update(env)

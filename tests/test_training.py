@@ -196,14 +196,15 @@ def test_falls_per_minute_count_terminations_but_not_time_outs():
     env = SimpleNamespace(
         metrics={k: np.ones(n) for k in ("lin_vel_tracking", "ang_vel_tracking", "expert_reward")},
         terrain_levels=np.zeros(n, int),
+        level_mirror=np.zeros(n, int),
         base_height=np.full(n, 0.3),
         cfg=SimpleNamespace(policy_dt=0.02),
-        state_record={"done": np.zeros(n, bool), "time_out": np.zeros(n, bool)},
     )
     metrics = IterationMetrics(num_rows=10, weighted=False)
     for step in range(50):  # one simulated second per robot
-        env.state_record["done"][:] = step == 10
-        env.state_record["time_out"][:] = (step == 10) & (np.arange(n) >= 5)  # half of them timed out
+        done = np.full(n, step == 10)
+        time_out = (step == 10) & (np.arange(n) >= 5)  # half of them timed out
+        env.metrics["fell"] = done & ~time_out  # as the env sets it (tests/test_env_arrays.py checks that)
         metrics.update(env)
     assert metrics.means()["falls_per_min"] == pytest.approx(30.0)  # 5 falls in 10 robot-seconds
 

@@ -84,4 +84,3 @@ def test_mapl_train_and_eval_on_the_warp_backend(tmp_path):
     assert "backend: warp" in (run / "config.yaml").read_text()
     assert main(["eval", str(run), "--num-envs", "4", "--steps", "20", "--commands", "0.5", "--posture-envs", "0"]) == 0
     assert json.loads((run / "eval.json").read_text())["tracking"]["lin_vel_tracking"] >= 0.0
-

@@ -1,8 +1,9 @@
 """The paper's hand-designed expert reward (Table I), one small function per term.
 
 Each term reads the env's current step quantities (``LocomotionEnv`` attributes with one row per env: numpy
-arrays, or torch tensors on the Warp backend's device; ``sim/arrays.py``) and returns an (N,) array. The env multiplies each term by its scale and the policy dt, sums
-them, and (Legged Gym's ``only_positive_rewards``) clips the total at zero. Definitions follow Legged Gym's
+arrays, or torch tensors on the Warp backend's device; ``sim/arrays.py``) and returns an (N,) array. The env
+multiplies each term by its scale and the policy dt, sums them, and (Legged Gym's ``only_positive_rewards``)
+clips the total at zero. Definitions follow Legged Gym's
 ``legged_robot.py``; where the paper's table is loose (joint limits as an indicator), Legged Gym's
 definition is used: the overshoot beyond the soft limits.
 """

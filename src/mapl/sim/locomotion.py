@@ -34,8 +34,8 @@ from mapl.errors import ConfigError
 from mapl.rewards.expert import ExpertReward, tracking_ang_vel, tracking_lin_vel
 from mapl.sim import state_record as sr
 from mapl.sim.arrays import ARRAY_KINDS, Array, ArraySpace, norm, skip_uniform_draws
-from mapl.sim.device_record import DeviceRecord
 from mapl.sim.config import DEFAULT_JOINT_ANGLES, EnvConfig, make_env_config
+from mapl.sim.device_record import DeviceRecord
 from mapl.sim.physics import ST_QPOS, ST_QVEL, ST_TIME, make_physics
 from mapl.sim.rotations import euler_rpy, rotate, rotate_inverse, wrap_to_pi
 from mapl.sim.scene import SENSORS, build_model, set_ground_friction
@@ -245,7 +245,8 @@ class LocomotionEnv(VecEnv):
         terminated = (
             self.base_contact | (xp.abs(self.roll) > self.cfg.max_roll) | (xp.abs(self.pitch) > self.cfg.max_pitch)
         )
-        time_outs = self.arr.asarray(self.episode_length >= self.max_episode_length) | faults
+        self.episode_step = self.arr.asarray(self.episode_length)  # the host's counters, in the env's space
+        time_outs = (self.episode_step >= self.max_episode_length) | faults
         terminated &= ~faults
         dones = terminated | time_outs
 
@@ -373,7 +374,7 @@ class LocomotionEnv(VecEnv):
         rec["terrain_level"][:] = self.level_mirror
         rec["done"][:] = dones
         rec["time_out"][:] = time_outs
-        rec["episode_step"][:] = self.arr.asarray(self.episode_length)
+        rec["episode_step"][:] = self.episode_step
         rec["qpos"][:] = self.state[:, ST_QPOS]
         if self.arr.is_torch:
             self.record.written()

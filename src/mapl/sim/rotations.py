@@ -10,13 +10,15 @@ from mapl.sim.arrays import Array, namespace
 def rotate_inverse(quat: Array, vec: Array) -> Array:
     """Express world vectors ``vec`` (N, 3) in the frames given by ``quat`` (N, 4)."""
     xp, w, u = namespace(quat), quat[:, :1], quat[:, 1:]
-    return vec * (2.0 * w * w - 1.0) - 2.0 * w * xp.linalg.cross(u, vec) + 2.0 * u * xp.sum(u * vec, axis=1, keepdims=True)
+    cross, along = xp.linalg.cross(u, vec), xp.sum(u * vec, axis=1, keepdims=True)
+    return vec * (2.0 * w * w - 1.0) - 2.0 * w * cross + 2.0 * u * along
 
 
 def rotate(quat: Array, vec: Array) -> Array:
     """Rotate body-frame vectors ``vec`` (N, 3) into the world by ``quat`` (N, 4)."""
     xp, w, u = namespace(quat), quat[:, :1], quat[:, 1:]
-    return vec * (2.0 * w * w - 1.0) + 2.0 * w * xp.linalg.cross(u, vec) + 2.0 * u * xp.sum(u * vec, axis=1, keepdims=True)
+    cross, along = xp.linalg.cross(u, vec), xp.sum(u * vec, axis=1, keepdims=True)
+    return vec * (2.0 * w * w - 1.0) + 2.0 * w * cross + 2.0 * u * along
 
 
 def euler_rpy(quat: Array) -> tuple[Array, Array, Array]:
