@@ -83,7 +83,7 @@ class RuleTeacher:
         self.sample_flip_rate = sample_flip_rate
         self.seed = seed
         self.requests = 0
-        self._recent: deque = deque(maxlen=16)  # (query, batch, truths): the K samples of a batch share them
+        self._recent: deque = deque(maxlen=16)  # (query, batch, (keys, shared)): the K samples of a batch share them
 
     # --- numbers -----------------------------------------------------------------------------------------
 
@@ -117,19 +117,26 @@ class RuleTeacher:
         """Answers (n,) int8 in {0, 1, 2} (-1 where a score is undefined) for each output of ``query``."""
         if keys is None:
             keys = pair_keys(batch.traj_a, batch.traj_b)
-        truths = next((t for q, b, t in self._recent if q is query and b is batch), None)
-        if truths is None:
-            truths = self._truths(query, batch)
-            self._recent.append((query, batch, truths))
+        shared = next((p for q, b, p in self._recent if q is query and b is batch), None)
+        if shared is None or not np.array_equal(shared[0], keys):
+            shared = (keys, self._shared(query, batch, keys))
+            self._recent.append((query, batch, shared))
         out = {}
-        for name, (answers, rate) in truths.items():
-            salt = zlib.crc32(name.encode()) ^ (self.seed << 32)
-            persistent = _uniform(keys, salt) < rate
-            side = (_uniform(keys, salt, 7) < 0.5).astype(np.int8)
-            answers = _flip(answers, persistent, side)
+        for name, (answers, side, salt) in shared[1].items():
             noisy = _uniform(keys, salt, 1000 + sample) < self.sample_flip_rate
             out[name] = _flip(answers, noisy, 1 - side)
         return out
+
+    def _shared(self, query: Query, batch: PairBatch, keys: np.ndarray) -> dict[str, tuple[np.ndarray, ...]]:
+        """What the K samples of a batch share, per output: the answers with the teacher's persistent mistakes
+        made, the side its ties fall to, and the salt of the per-sample noise."""
+        shared = {}
+        for name, (answers, rate) in self._truths(query, batch).items():
+            salt = zlib.crc32(name.encode()) ^ (self.seed << 32)
+            persistent = _uniform(keys, salt) < rate
+            side = (_uniform(keys, salt, 7) < 0.5).astype(np.int8)
+            shared[name] = (_flip(answers, persistent, side), side, salt)
+        return shared
 
     def _truths(self, query: Query, batch: PairBatch) -> dict[str, tuple[np.ndarray, float]]:
         """Per output: the rules' answers before any mistake, and the mistake rate."""
