@@ -7,7 +7,9 @@ Prints one JSON object and writes it to ``--out``:
 
 - ``env``: policy steps/s of ``LocomotionEnv.step`` (physics, observations, rewards, resets) with random
   actions, per terrain (plane, stairs) and world count (1024, 4096, 8192), on the warp backend, with the C
-  backend at 1024 for comparison; env steps are policy steps of one robot (4 physics sub-steps each);
+  backend at 1024 for comparison; env steps are policy steps of one robot (4 physics sub-steps each); and
+  ``arithmetic_ms_per_step``: the same step with the physics replaced by a stand-in that returns one real step's
+  state (``bench_env_throughput.host_only_rate``), i.e. what the env's torch arithmetic costs on the device;
 - ``ppo``: seconds per PPO iteration at the paper preset (4096 envs, 512-256-128) on the plane, median of the
   iterations after the first, from RSL-RL's ``train.log``;
 - ``walk``: wall-clock seconds from the start of ``mapl train --method expert --backend warp --preset paper``
@@ -32,6 +34,7 @@ import time
 from pathlib import Path
 
 import torch
+from bench_env_throughput import host_only_rate  # benchmarks/ is the script's folder
 
 from mapl.sim.locomotion import make_vec_env
 
@@ -39,7 +42,8 @@ TIMES = re.compile(r"Collection time:\s*([\d.]+)s.*?Learning time:\s*([\d.]+)s",
 TRAIN = [sys.executable, "-c", "import sys; from mapl.cli import main; sys.exit(main())", "train"]
 
 
-def env_rate(terrain: str, worlds: int, backend: str, device: str, steps: int) -> float:
+def env_rate(terrain: str, worlds: int, backend: str, device: str, steps: int) -> tuple[float, float]:
+    """Policy steps/s of the env, and milliseconds per step of everything but the physics."""
     env = make_vec_env(terrain, worlds, seed=0, device=device, **{"physics.backend": backend})
     gen = torch.Generator().manual_seed(0)
     actions = [(torch.rand(worlds, 12, generator=gen) * 2 - 1).to(env.device) for _ in range(4)]
@@ -51,8 +55,9 @@ def env_rate(terrain: str, worlds: int, backend: str, device: str, steps: int) -
     if env.device.type == "cuda":
         torch.cuda.synchronize()
     rate = steps * worlds / (time.perf_counter() - start)
+    arithmetic_ms = 1000 * worlds / host_only_rate(env, steps)
     env.close()
-    return rate
+    return rate, arithmetic_ms
 
 
 def ppo_seconds(device: str, iterations: int, num_envs: int | None) -> dict[str, float]:
@@ -124,12 +129,13 @@ def main() -> None:
         "env": [],
     }
     for terrain in args.terrains:
-        c_rate = env_rate(terrain, min(args.worlds), "mujoco", "cpu", args.steps)
+        c_rate, c_ms = env_rate(terrain, min(args.worlds), "mujoco", "cpu", args.steps)
         result["env"].append({"terrain": terrain, "backend": "mujoco", "worlds": min(args.worlds),
-                              "steps_per_s": round(c_rate)})  # fmt: skip
+                              "steps_per_s": round(c_rate), "arithmetic_ms_per_step": round(c_ms, 2)})  # fmt: skip
         for worlds in args.worlds:
-            rate = env_rate(terrain, worlds, "warp", args.device, args.steps)
-            result["env"].append({"terrain": terrain, "backend": "warp", "worlds": worlds, "steps_per_s": round(rate)})
+            rate, ms = env_rate(terrain, worlds, "warp", args.device, args.steps)
+            result["env"].append({"terrain": terrain, "backend": "warp", "worlds": worlds, "steps_per_s": round(rate),
+                                  "arithmetic_ms_per_step": round(ms, 2)})  # fmt: skip
             print(json.dumps(result["env"][-1]), flush=True)
     if args.ppo_iterations > 1:
         result["ppo"] = ppo_seconds(args.device, args.ppo_iterations, args.ppo_envs)
