@@ -136,7 +136,8 @@ mapl:
   objective_files: []
   objective_params: {}
   query: momq
-  lambdas: null
+  lambdas:
+    lapp: 1.0
   teacher:
     kind: rule
     error_rates: {}
