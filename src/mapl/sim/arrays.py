@@ -77,10 +77,6 @@ class ArraySpace:
         """Host integer ids as an index for arrays of this space."""
         return torch.from_numpy(ids).to(self.device) if self.is_torch else ids
 
-    @staticmethod
-    def host(x: Array) -> np.ndarray:
-        return host(x)
-
     def copy(self, x: Array) -> Array:
         return x.clone() if self.is_torch else x.copy()
 
@@ -91,9 +87,8 @@ class ArraySpace:
 
     def to_torch(self, x: Array, device: torch.device, dtype: torch.dtype = torch.float32) -> torch.Tensor:
         """``x`` as a new torch tensor of ``dtype`` on ``device`` (observations, rewards, flags for PPO)."""
-        if self.is_torch:
-            return x.to(device=device, dtype=dtype, copy=True)
-        return torch.from_numpy(np.array(x)).to(device=device, dtype=dtype)
+        tensor = x if self.is_torch else torch.from_numpy(x)  # a view; the copy below is the one copy
+        return tensor.to(device=device, dtype=dtype, copy=True)
 
     def uniform(self, generator: torch.Generator, shape: tuple[int, ...]) -> torch.Tensor:
         """Uniform draws in [-1, 1) on this (torch) space's device, float64."""

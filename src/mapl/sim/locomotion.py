@@ -33,7 +33,7 @@ from tensordict import TensorDict
 from mapl.errors import ConfigError
 from mapl.rewards.expert import ExpertReward, tracking_ang_vel, tracking_lin_vel
 from mapl.sim import state_record as sr
-from mapl.sim.arrays import ARRAY_KINDS, Array, ArraySpace, norm, skip_uniform_draws
+from mapl.sim.arrays import ARRAY_KINDS, Array, ArraySpace, host, norm, skip_uniform_draws
 from mapl.sim.config import DEFAULT_JOINT_ANGLES, EnvConfig, make_env_config
 from mapl.sim.device_record import DeviceRecord
 from mapl.sim.physics import ST_QPOS, ST_QVEL, ST_TIME, make_physics
@@ -127,6 +127,7 @@ class LocomotionEnv(VecEnv):
         self._gravity = self.arr.asarray(np.broadcast_to([0.0, 0.0, -1.0], (self.num_envs, 3)))
         self._forward = self.arr.asarray(np.broadcast_to([1.0, 0.0, 0.0], (self.num_envs, 3)))
         self._qpos0 = self.arr.asarray(base_model.qpos0)
+        self._scan_points = self.arr.asarray(self.scan_points)  # on the device once, not at every step
 
     def _allocate(self, n: int) -> None:
         d, z = self.cfg.physics.decimation, self.arr.zeros
@@ -257,7 +258,7 @@ class LocomotionEnv(VecEnv):
         self.step_faults = self.host_faults
 
         extras: dict[str, Any] = {"log": {}}
-        done_ids = np.flatnonzero(self.arr.host(dones) if self.arr.is_torch else dones)
+        done_ids = np.flatnonzero(host(dones))
         if done_ids.size:
             self.terminal_obs = self._compute_observations(done_ids, noise=False)
             extras["log"] = self._episode_log(done_ids)
@@ -295,7 +296,7 @@ class LocomotionEnv(VecEnv):
         bounded = xp.amax(xp.abs(xp.nan_to_num(state[:, ST_QVEL], nan=math.inf)), axis=1) < MAX_FINITE_QVEL
         clock_ok = xp.abs(state[:, ST_TIME] - expected_time) < 1e-6
         faults = ~(finite & bounded & clock_ok)
-        self.host_faults = self.arr.host(faults) if self.arr.is_torch else faults
+        self.host_faults = host(faults)
         if self.host_faults.any():
             # Give faulted envs a harmless placeholder state; they are reset in this step.
             state[faults, ST_QPOS] = self._qpos0
@@ -383,10 +384,8 @@ class LocomotionEnv(VecEnv):
     def _reset_envs(self, ids: np.ndarray, curriculum: bool) -> None:
         n, index, arr = ids.size, self.arr.index(ids), self.arr
         if curriculum:
-            base_xy = arr.host(self.base_pos[index, :2]) if arr.is_torch else self.base_pos[ids, :2]
-            cmd_xy = arr.host(self.commands[index, :2]) if arr.is_torch else self.commands[ids, :2]
-            distance = np.linalg.norm(base_xy - self.env_origins[ids, :2], axis=1)
-            cmd_norm = np.linalg.norm(cmd_xy, axis=1)
+            distance = np.linalg.norm(host(self.base_pos[index, :2]) - self.env_origins[ids, :2], axis=1)
+            cmd_norm = np.linalg.norm(host(self.commands[index, :2]), axis=1)
             grid = self.cfg.terrain_grid
             levels = update_levels(
                 self.terrain_levels[ids],
@@ -399,7 +398,8 @@ class LocomotionEnv(VecEnv):
             )
             self.terrain_levels[ids] = levels
             self.env_origins[ids] = self.terrain.env_origins(levels, self.terrain_cols[ids])
-            self._mirror_tiles()
+            if arr.is_torch:  # on numpy the mirror is terrain_levels itself
+                self.level_mirror[index] = arr.asarray(levels)
         qpos = np.zeros((n, 19))
         qpos[:, 0:3] = self.env_origins[ids]
         if self.terrain is not None:
@@ -431,18 +431,12 @@ class LocomotionEnv(VecEnv):
             if not c.heading_command:
                 self.commands[index, 2] = 0.0
             return
-        drawn = np.zeros((n, 4))
-        drawn[:, 0] = self.rng.uniform(*c.lin_vel_x, size=n)
-        drawn[:, 1] = self.rng.uniform(*c.lin_vel_y, size=n)
-        if c.heading_command:
-            drawn[:, 3] = self.rng.uniform(*c.heading, size=n)
-            drawn[:, 2] = self.arr.host(self.commands[index, 2])  # the heading sets it
-        else:
-            drawn[:, 2] = self.rng.uniform(*c.ang_vel_yaw, size=n)
-            drawn[:, 3] = self.arr.host(self.commands[index, 3])
-        small = np.linalg.norm(drawn[:, :2], axis=1) <= c.zero_below
-        drawn[small, :2] = 0.0
-        self.commands[index] = self.arr.asarray(drawn)
+        lin = np.stack([self.rng.uniform(*c.lin_vel_x, size=n), self.rng.uniform(*c.lin_vel_y, size=n)], axis=1)
+        # heading mode draws a heading (column 3; the yaw-rate command follows it), otherwise a yaw rate (column 2)
+        turn_col, turn_range = (3, c.heading) if c.heading_command else (2, c.ang_vel_yaw)
+        self.commands[index, turn_col] = self.arr.asarray(self.rng.uniform(*turn_range, size=n))
+        lin[np.linalg.norm(lin, axis=1) <= c.zero_below] = 0.0
+        self.commands[index, :2] = self.arr.asarray(lin)
 
     def _update_commands(self) -> None:
         due = np.flatnonzero((self.episode_length % self.resample_interval == 0) & (self.episode_length > 0))
@@ -496,7 +490,7 @@ class LocomotionEnv(VecEnv):
         buf[:, :36] *= self.obs_scale
         buf[:, 36:48] = self.actions[sel]
         if len(self.scan_points):
-            heights = self.terrain.sample_heights(self.base_pos[sel, :2], self.yaw[sel], self.scan_points)
+            heights = self.terrain.sample_heights(self.base_pos[sel, :2], self.yaw[sel], self._scan_points)
             scan = buf[:, 48:]
             scan[:] = (self.base_pos[sel, 2:3] - self.cfg.height_scan_offset) - heights
             scan[:] = xp.clip(scan, -1.0, 1.0) * self.cfg.height_scan_scale

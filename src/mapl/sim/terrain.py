@@ -284,7 +284,7 @@ class Terrain:
         """
         if isinstance(base_xy, torch.Tensor):
             c, s = torch.cos(base_yaw)[:, None], torch.sin(base_yaw)[:, None]
-            pts = torch.from_numpy(np.asarray(points, dtype=np.float64)).to(base_xy.device)
+            pts = torch.as_tensor(points, dtype=torch.float64, device=base_xy.device)  # the env's are there already
             px, py = pts[None, :, 0], pts[None, :, 1]
             return self._heights_xy_torch(c * px - s * py + base_xy[:, 0:1], s * px + c * py + base_xy[:, 1:2])
         w = self._scan.get(len(base_yaw), len(points))
