@@ -281,6 +281,9 @@ class LabelStore:
                 frames = qpos.shape[1]
                 qrows = [(tid, REPLAY_STRIDE, frames, qpos[i].tobytes()) for i, tid in enumerate(batch.ids.tolist())]
                 con.executemany("INSERT OR IGNORE INTO trajectory_qpos VALUES (?, ?, ?, ?)", qrows)
+        if not con.in_transaction:  # committed: the run labels what it just recorded without reading it back
+            for row in rows:
+                self._features[row[0]] = np.frombuffer(row[-1], np.float32)
         return len(rows)
 
     def joint_states(self, traj_id: int) -> tuple[np.ndarray, int] | None:
