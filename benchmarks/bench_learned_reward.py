@@ -3,6 +3,7 @@
     python benchmarks/bench_learned_reward.py --num-envs 1024 --steps 100
     python benchmarks/bench_learned_reward.py --inputs prompt   # each head reads its prompt's features (default)
     python benchmarks/bench_learned_reward.py --reward-threads 1  # score on one thread, as before 2026-12-18d
+    python benchmarks/bench_learned_reward.py --arrays torch      # the env's and the reward's arithmetic on torch
 
 As in training, the step runs with torch on one thread (``Trainer``'s ``COLLECTION_THREADS``) and the learned
 reward scores on ``--reward-threads`` (a run's ``--threads``, 2 by default).
@@ -47,9 +48,10 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--inputs", choices=("all", "prompt"), default="all", help="mapl.scorer_inputs")
     parser.add_argument("--reward-threads", type=int, default=2, help="torch threads while scoring")
+    parser.add_argument("--arrays", choices=("numpy", "torch"), default="numpy", help="the env's array space")
     args = parser.parse_args()
     torch.set_num_threads(COLLECTION_THREADS)
-    env = RewardWrapper(mapl.make_vec_env("plane", args.num_envs, seed=0))
+    env = RewardWrapper(mapl.make_vec_env("plane", args.num_envs, seed=0, arrays=args.arrays))
     sizes = {"paper (256/512)": {}, "cpu preset (128/256)": {"embed_dim": 128, "ff_dim": 256}}
     rewards = {}
     inputs = None
@@ -59,7 +61,9 @@ def main() -> None:
         scorer = PreferenceScorer(ScorerConfig(input_dim=STATE_DIM, head_inputs=inputs, **arch))
         scorer.normalise_heads(torch.randn(4096, STATE_DIM))
         lam = resolve_lambdas(scorer.objectives, LAMBDA_PRESETS["plane"])
-        rewards[name] = LearnedReward(scorer, lam, args.num_envs, interval=10, threads=args.reward_threads)
+        rewards[name] = LearnedReward(
+            scorer, lam, args.num_envs, interval=10, threads=args.reward_threads, space=env.arr
+        )
     step_time(env, 10)
     times: dict[str, list[float]] = {"expert": [], **{k: [] for k in rewards}}
     for _ in range(args.repeats):
@@ -72,6 +76,7 @@ def main() -> None:
     out = {
         "num_envs": args.num_envs,
         "inputs": args.inputs,
+        "arrays": args.arrays,
         "reward_threads": args.reward_threads,
         "expert_step_ms": round(base * 1e3, 2),
     }

@@ -38,6 +38,7 @@ from mapl.rewards.learned import LearnedReward, critic_width, head_scores
 from mapl.run_folder import RunFolder, write_atomic
 from mapl.scoring.model import PreferenceScorer, ScorerConfig
 from mapl.scoring.train import PairData, ScorerTrainConfig, train_scorer
+from mapl.sim.arrays import Array, cast, host
 from mapl.sim.features import STATE_DIM, feature_columns, stack_features
 from mapl.store.label_store import LabelStore
 from mapl.teachers.labeler import Labeler, LabelSettings
@@ -80,8 +81,10 @@ class MaplLoop:
             self._load()
         self.recorder = TrajectoryRecorder(env.num_envs, self.buffer, horizon=cfg.horizon, states=cfg.states,
                                            short_falls=cfg.label_falls)  # fmt: skip
-        self._heads_sum = np.zeros(len(self.label_names))
-        self._heads_sq = np.zeros(len(self.label_names))
+        self._heads_sum: Array = 0.0  # summed per step where the heads are (numpy, or the env's torch device)
+        self._heads_sq: Array = 0.0
+        # a torch env's record is read where it lives (device views): the recorder copies only finished windows
+        self._record_on_device = bool(getattr(getattr(env, "arr", None), "is_torch", False))
         self._reward_sum = 0.0
         self._steps = 0
         env.step_hooks.append(self._on_step)
@@ -117,11 +120,11 @@ class MaplLoop:
             raise MaplError("the initial policy produced fewer than 2 trajectories")
 
     def _on_step(self, env) -> None:
-        self.recorder.add(env.state_record)
+        self.recorder.add(env.record if self._record_on_device else env.state_record)
         if self.reward is not None:
             heads = self.reward.last_heads
-            self._heads_sum += heads.mean(axis=0)
-            self._heads_sq += (heads**2).mean(axis=0)
+            self._heads_sum = self._heads_sum + cast(heads.mean(axis=0), np.float64)
+            self._heads_sq = self._heads_sq + cast((heads**2).mean(axis=0), np.float64)
             self._steps += 1
 
     def train(self, iterations: int, show_progress: bool = True) -> dict[str, float]:
@@ -281,7 +284,8 @@ class MaplLoop:
             self.reward = LearnedReward(self.scorer, self.lambdas, self.env.num_envs, interval, cfg.reward_mode,
                                         cfg.reward_scale, cfg.terminal_potential, boundary, gamma,
                                         cfg.normalise_heads, cfg.reward_offset,
-                                        threads=self.trainer.update_threads, device=self.env.device)  # fmt: skip
+                                        threads=self.trainer.update_threads, device=self.env.device,
+                                        space=getattr(self.env, "arr", None))  # fmt: skip
             self.env.reward = self.reward
             if self.cfg.privileged_critic:
                 self.env.critic_inputs = self.reward.critic_inputs
@@ -347,13 +351,12 @@ class MaplLoop:
         writer = self._writer()
         if writer is None or not self._steps:
             return
-        mean = self._heads_sum / self._steps
-        std = np.sqrt(np.maximum(self._heads_sq / self._steps - mean**2, 0.0))
+        mean = host(self._heads_sum) / self._steps
+        std = np.sqrt(np.maximum(host(self._heads_sq) / self._steps - mean**2, 0.0))
         for k, name in enumerate(self.label_names):
             writer.add_scalar(f"LearnedReward/{name}_mean", mean[k], iteration)
             writer.add_scalar(f"LearnedReward/{name}_std", std[k], iteration)
-        self._heads_sum[:] = 0.0
-        self._heads_sq[:] = 0.0
+        self._heads_sum = self._heads_sq = 0.0
         self._steps = 0
 
     def close(self) -> None:

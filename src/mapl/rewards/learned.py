@@ -14,7 +14,9 @@ blended swap (``swap_scorer(..., blend_steps=n)``: sigma moves from the old scor
 instead of jumping).
 
 The reward replaces the env's reward completely; the env still computes and logs the expert terms. With a GPU
-``device`` the scorer runs there, on its own copy: the state vectors go over and sigma comes back each step.
+``device`` the scorer runs there, on its own copy. On an env whose arrays are torch tensors (``space``, the
+Warp backend) the whole reward is computed where the state record is, from its device views, and returned as a
+tensor: no host copy per step. On a numpy env the state vectors go to ``device`` and sigma comes back.
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ from mapl.errors import ConfigError
 from mapl.rewards.potential import PotentialDifference
 from mapl.scoring.model import PreferenceScorer
 from mapl.scoring.train import torch_threads
+from mapl.sim.arrays import Array, ArraySpace, cast, namespace
 from mapl.sim.features import STATE_DIM, LiveStateFeatures
 
 
@@ -38,7 +41,8 @@ def head_scores(scorer: PreferenceScorer, states: torch.Tensor, normalise: bool 
 
 
 class LearnedReward:
-    """Callable ``reward(env) -> (N,)`` for ``RewardWrapper``: read from the env's state record of the step."""
+    """Callable ``reward(env) -> (N,)`` for ``RewardWrapper``: read from the env's state record of the step, in
+    the env's array ``space`` (numpy by default)."""
 
     def __init__(
         self,
@@ -55,6 +59,7 @@ class LearnedReward:
         offset: float = 0.0,
         threads: int = 0,
         device: str | torch.device = "cpu",
+        space: ArraySpace | None = None,
     ):
         if mode not in ("potential", "score"):
             raise ConfigError(f"learned reward mode must be 'potential' or 'score', got {mode!r}")
@@ -71,11 +76,12 @@ class LearnedReward:
         # torch threads while scoring (0: as set): the env's rollout threads are idle by then, so a run on two
         # cores scores on both even though collection's policy forward pass runs on one
         self.threads = int(threads)
-        self.features = LiveStateFeatures(num_envs, interval)
-        self.difference = PotentialDifference(num_envs, boundary, gamma)
-        self.last_heads = np.zeros((num_envs, len(lambdas)), dtype=np.float32)
-        self.last_sigma = np.zeros(num_envs, dtype=np.float64)
-        self.last_states = np.zeros((num_envs, self.features.out.shape[1]), dtype=np.float32)
+        self.space = space or ArraySpace("numpy")
+        self.features = LiveStateFeatures(num_envs, interval, self.space)
+        self.difference = PotentialDifference(num_envs, boundary, gamma, self.space)
+        self.last_heads = self.space.zeros((num_envs, len(lambdas)), np.float32)
+        self.last_sigma = self.space.zeros(num_envs, np.float64)
+        self.last_states = self.space.zeros((num_envs, self.features.out.shape[1]), np.float32)
         #: None, or a level subtracted from sigma, which is then at least 0 (``set_floor``)
         self.floor: float | None = None
         #: the potential a fall ends in with ``terminal_potential="zero"`` (``set_fall_potential``)
@@ -131,10 +137,12 @@ class LearnedReward:
             heads = self.heads(torch.from_numpy(states).to(self.device))
             return float(torch.quantile((heads @ self.lambdas).double(), quantile))
 
-    def potential(self, states: np.ndarray) -> np.ndarray:
-        """sigma(s) (N,) and the normalised per-head scores (N, K) for state vectors (N, D)."""
+    def potential(self, states: Array) -> Array:
+        """sigma(s) (N,) float64 for state vectors (N, D), in their array space; keeps the normalised per-head
+        scores (N, K) in ``last_heads``."""
+        on_torch = isinstance(states, torch.Tensor)
         with torch.inference_mode(), torch_threads(self.threads):
-            inputs = torch.from_numpy(states).to(self.device)
+            inputs = (states if on_torch else torch.from_numpy(states)).to(self.device)
             heads = self.heads(inputs)
             if self.previous is not None:  # a blended swap: new weight rises from 1/n to 1
                 weight = 1.0 - (self.blend_left - 1) / self.blend_steps
@@ -142,35 +150,45 @@ class LearnedReward:
                 self.blend_left -= 1
                 if self.blend_left == 0:
                     self.previous = None
-            sigma = (heads @ self.lambdas).cpu().numpy().astype(np.float64)
-        self.last_heads = heads.cpu().numpy()
-        return sigma if self.floor is None else np.maximum(sigma - self.floor, 0.0)
+            sigma = heads @ self.lambdas
+        # converted outside inference mode: the potential difference updates its copy of sigma in place
+        if on_torch:
+            sigma, heads = sigma.to(states.device, torch.float64), heads.to(states.device)
+        else:
+            sigma, heads = sigma.cpu().numpy().astype(np.float64), heads.cpu().numpy()
+        self.last_heads = heads
+        return sigma if self.floor is None else (sigma - self.floor).clip(min=0.0)
 
-    def __call__(self, env) -> np.ndarray:
-        record = env.state_record
+    def __call__(self, env) -> Array:
+        # the record in the env's own arrays: device views on a torch env, so nothing crosses to the host
+        record = env.record if self.space.is_torch else env.state_record
         self.last_states = self.features(record)
         sigma = self.potential(self.last_states)
         self.last_sigma = sigma
         if self.mode == "score":
             reward = sigma
         else:
-            time_out = np.asarray(record["time_out"], bool)
+            time_out = record["time_out"] != 0
             absorbing = None
             if self.terminal_potential == "zero":
-                absorbing = np.asarray(record["done"], bool) & ~time_out
+                absorbing = (record["done"] != 0) & ~time_out
             reward = self.difference(sigma, record["episode_step"], absorbing, time_out, self.fall_potential)
         return (reward + self.offset) * self.scale
 
-    def critic_inputs(self, dones: np.ndarray) -> np.ndarray:
+    def critic_inputs(self, dones: Array) -> Array:
         """What the reward was computed from, for a privileged critic: the scorer's standardised inputs, the
-        normalised head scores, sigma and a reset flag (N, critic_width(K)). An env that has just been reset
-        observes a new state the scores do not describe: zeros, flag 1 (potential 0, as ``boundary="critic"``
-        assumes). Call after ``__call__`` in the same step: ``last_states`` is the feature buffer it reuses."""
-        mean, std = self.scorer.feature_mean.cpu().numpy(), self.scorer.feature_std.cpu().numpy()
-        columns = np.concatenate(
-            [(self.last_states - mean) / std, self.last_heads, self.last_sigma[:, None], np.zeros((len(dones), 1))],
-            axis=1,
-        ).astype(np.float32)
+        normalised head scores, sigma and a reset flag (N, critic_width(K)), in this reward's array space
+        (``dones`` too). An env that has just been reset observes a new state the scores do not describe: zeros,
+        flag 1 (potential 0, as ``boundary="critic"`` assumes). Call after ``__call__`` in the same step:
+        ``last_states`` is the feature buffer it reuses."""
+        mean, std = self.scorer.feature_mean, self.scorer.feature_std
+        if self.space.is_torch:
+            mean, std = mean.to(self.space.device), std.to(self.space.device)
+        else:
+            mean, std = mean.cpu().numpy(), std.cpu().numpy()
+        reset = self.space.zeros((len(dones), 1))
+        parts = [(self.last_states - mean) / std, self.last_heads, self.last_sigma[:, None], reset]
+        columns = cast(namespace(reset).concatenate([cast(p, np.float64) for p in parts], axis=1), np.float32)
         columns[dones] = 0.0
         columns[dones, -1] = 1.0
         return columns

@@ -18,16 +18,19 @@ from __future__ import annotations
 
 import numpy as np
 
+from mapl.sim.arrays import Array, ArraySpace
+
 BOUNDARIES = ("paper", "critic")
 
 
 class PotentialDifference:
-    """Keeps the previous potential per env; call once per env step."""
+    """Keeps the previous potential per env; call once per env step. Arrays are numpy, or torch tensors with a
+    torch ``space``."""
 
-    def __init__(self, num_envs: int, boundary: str = "paper", gamma: float = 0.99):
+    def __init__(self, num_envs: int, boundary: str = "paper", gamma: float = 0.99, space: ArraySpace | None = None):
         if boundary not in BOUNDARIES:
             raise ValueError(f"boundary must be one of {BOUNDARIES}, got {boundary!r}")
-        self.prev = np.zeros(num_envs, dtype=np.float64)
+        self.prev = (space or ArraySpace("numpy")).zeros(num_envs, np.float64)
         self.boundary, self.gamma = boundary, float(gamma)
         self._restart = False
 
@@ -36,12 +39,12 @@ class PotentialDifference:
 
     def __call__(
         self,
-        phi: np.ndarray,
-        episode_step: np.ndarray,
-        absorbing: np.ndarray | None = None,
-        time_out: np.ndarray | None = None,
+        phi: Array,
+        episode_step: Array,
+        absorbing: Array | None = None,
+        time_out: Array | None = None,
         absorbing_potential: float = 0.0,
-    ) -> np.ndarray:
+    ) -> Array:
         """``absorbing``: envs whose episode ended here in a terminal (not timed-out) state, whose potential is
         taken as ``absorbing_potential`` (0: the boundary condition under which potential-based shaping leaves
         the optimal policy alone, Ng et al. 1999); otherwise a fall would earn phi(s_T) as if the robot stayed

@@ -9,6 +9,9 @@ does for its own reward. Every other attribute is the wrapped env's.
 A privileged (asymmetric) critic: with ``critic_width > 0`` the wrapper appends ``critic_width`` columns to the
 ``critic`` observation group, from ``critic_inputs(dones)`` (zeros until a method installs it), so the value
 function can see what the learned reward is computed from; the actor's observations are unchanged.
+
+Rewards and critic columns may be numpy arrays or, on an env whose arrays are torch tensors (the Warp backend),
+tensors on its device; ``critic_inputs`` is then given the dones as a device tensor too.
 """
 
 from __future__ import annotations
@@ -19,8 +22,10 @@ from typing import Any
 import numpy as np
 import torch
 
-RewardFn = Callable[[Any], np.ndarray]  # env -> (N,) rewards of the step just taken
-CriticInputs = Callable[[np.ndarray], np.ndarray]  # (N,) dones -> (N, critic_width) for the new observations
+from mapl.sim.arrays import Array
+
+RewardFn = Callable[[Any], Array]  # env -> (N,) rewards of the step just taken
+CriticInputs = Callable[[Array], Array]  # (N,) dones -> (N, critic_width) for the new observations
 
 _OWN = ("env", "reward", "critic_width", "critic_inputs")
 
@@ -37,28 +42,39 @@ class RewardWrapper:
     def step(self, actions: torch.Tensor):
         obs, rew, dones, extras = self.env.step(actions)
         if self.reward is not None:
-            value = np.asarray(self.reward(self.env), dtype=np.float64)
-            value = np.nan_to_num(value, nan=0.0, posinf=0.0, neginf=0.0)
-            value[self.env.step_faults] = 0.0
-            rew = torch.from_numpy(value.astype(np.float32)).to(rew.device)
+            rew = self._checked(self.reward(self.env), rew.device)
         if self.critic_width:
-            done = dones.cpu().numpy().astype(bool)
+            space = getattr(self.env, "arr", None)
+            on_torch = space is not None and space.is_torch
+            done = dones.to(space.device) if on_torch else dones.cpu().numpy().astype(bool)
             extra = self.critic_inputs(done) if self.critic_inputs is not None else None
             obs = self._with_critic_columns(obs, extra)
         return obs, rew, dones, extras
+
+    def _checked(self, value: Array, device: torch.device) -> torch.Tensor:
+        """The reward as PPO's float32 tensor: non-finite values and faulted steps give 0."""
+        if isinstance(value, torch.Tensor):
+            value = torch.nan_to_num(value.to(torch.float64), nan=0.0, posinf=0.0, neginf=0.0)
+            value[torch.from_numpy(self.env.step_faults).to(value.device)] = 0.0
+            return value.to(device, torch.float32)
+        value = np.nan_to_num(np.asarray(value, dtype=np.float64), nan=0.0, posinf=0.0, neginf=0.0)
+        value[self.env.step_faults] = 0.0
+        return torch.from_numpy(value.astype(np.float32)).to(device)
 
     def get_observations(self):
         obs = self.env.get_observations()
         return self._with_critic_columns(obs, None) if self.critic_width else obs
 
-    def _with_critic_columns(self, obs, extra: np.ndarray | None):
+    def _with_critic_columns(self, obs, extra: Array | None):
         n = obs.batch_size[0]
-        if extra is None:
-            extra = np.zeros((n, self.critic_width), dtype=np.float32)
-        extra = np.nan_to_num(np.asarray(extra, dtype=np.float32), nan=0.0, posinf=0.0, neginf=0.0)
         obs = obs.clone(recurse=False)
         critic = obs["critic"]
-        obs["critic"] = torch.cat([critic, torch.from_numpy(extra).to(critic.device)], dim=1)
+        if extra is None:
+            extra = torch.zeros((n, self.critic_width), dtype=critic.dtype, device=critic.device)
+        elif not isinstance(extra, torch.Tensor):
+            extra = torch.from_numpy(np.asarray(extra, dtype=np.float32))
+        extra = torch.nan_to_num(extra.to(critic.device, torch.float32), nan=0.0, posinf=0.0, neginf=0.0)
+        obs["critic"] = torch.cat([critic, extra], dim=1)
         return obs
 
     def __getattr__(self, name: str) -> Any:

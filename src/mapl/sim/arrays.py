@@ -40,6 +40,13 @@ def as_float(x: Array) -> Array:
     return x.to(torch.float64) if isinstance(x, torch.Tensor) else x.astype(np.float64)
 
 
+def cast(x: Array, dtype: Any) -> Array:
+    """``x`` as numpy ``dtype`` (its torch counterpart for tensors): ``astype`` on both."""
+    if isinstance(x, torch.Tensor):
+        return x.to(torch.from_numpy(np.zeros(0, dtype)).dtype)
+    return np.asarray(x).astype(dtype)
+
+
 def skip_uniform_draws(rng: np.random.Generator, count: int) -> None:
     """Move ``rng`` past ``count`` uniform doubles without drawing them, keeping the half-used 32-bit word that
     small-range ``integers`` leave behind (PCG64's ``advance`` alone would drop it)."""

@@ -38,6 +38,9 @@ class DeviceRecord:
     def __getitem__(self, name: str) -> torch.Tensor:
         return self.views[name]
 
+    def __contains__(self, name: object) -> bool:
+        return name in self.views
+
     def written(self) -> None:
         """The env wrote a new step: the next ``host()`` copies it."""
         self.fresh = False

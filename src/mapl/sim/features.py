@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mapl.sim.arrays import Array, ArraySpace, cast, namespace
 from mapl.sim.state_record import FIELDS
 
 
@@ -42,10 +43,11 @@ class Feature:
         """True for counts and flags (shown to the teacher as integers)."""
         return all(np.issubdtype(FIELDS[src][1], np.integer) for src, _ in self.sources)
 
-    def columns(self, arrays: Mapping[str, np.ndarray]) -> np.ndarray:
-        """This feature's columns (..., width) float32 from state-record fields shaped (..., *field shape)."""
+    def columns(self, arrays: Mapping[str, Array]) -> Array:
+        """This feature's columns (..., width) float32 from state-record fields shaped (..., *field shape),
+        numpy arrays or torch tensors."""
         cols = [arrays[field] if comp is None else arrays[field][..., comp] for field, comp in self.sources]
-        return np.stack(cols, axis=-1).astype(np.float32)
+        return cast(namespace(cols[0]).stack(cols, axis=-1), np.float32)
 
 
 def _vec(field: str, *components: int) -> tuple[tuple[str, int | None], ...]:
@@ -126,27 +128,30 @@ def feature_shape(name: str, states: int) -> tuple[int, int]:
     return (states, FEATURES[name].width)
 
 
-def stack_features(features: Mapping[str, np.ndarray], out: np.ndarray | None = None) -> np.ndarray:
-    """Per-feature arrays (..., width) -> state vectors (..., STATE_DIM) float32: features, then DERIVED
-    (written into ``out`` when given)."""
-    parts = {name: np.asarray(features[name], dtype=np.float32) for name in FEATURES}
-    vel = np.concatenate([parts["lin_vel_xy"], parts["yaw_rate"]], axis=-1)
-    return np.concatenate([*parts.values(), parts["commands"] - vel], axis=-1, out=out)
+def stack_features(features: Mapping[str, Array], out: Array | None = None) -> Array:
+    """Per-feature arrays (..., width), numpy or torch, -> state vectors (..., STATE_DIM) float32: features,
+    then DERIVED (written into ``out`` when given)."""
+    parts = {name: cast(features[name], np.float32) for name in FEATURES}
+    xp = namespace(parts["commands"])
+    vel = xp.concatenate([parts["lin_vel_xy"], parts["yaw_rate"]], axis=-1)
+    return xp.concatenate([*parts.values(), parts["commands"] - vel], axis=-1, out=out)
 
 
 # ---------------------------------------------------------------------------------------------- online
 class LiveStateFeatures:
-    """State vectors (N, STATE_DIM) from the env's per-step state record, with trailing interval sums."""
+    """State vectors (N, STATE_DIM) from the env's per-step state record, with trailing interval sums, in the
+    record's array space (numpy, or torch on the physics device)."""
 
-    def __init__(self, num_envs: int, interval: int):
+    def __init__(self, num_envs: int, interval: int, space: ArraySpace | None = None):
         if interval < 1:
             raise ValueError("interval must be >= 1")
+        space = space or ArraySpace("numpy")
         self.interval = interval
-        self.ring = {name: np.zeros((num_envs, interval), dtype=np.float32) for name in SUMMED}
+        self.ring = {name: space.zeros((num_envs, interval), np.float32) for name in SUMMED}
         self.ptr = 0
-        self.out = np.zeros((num_envs, STATE_DIM), dtype=np.float32)  # reused: this runs at every env step
+        self.out = space.zeros((num_envs, STATE_DIM), np.float32)  # reused: this runs at every env step
 
-    def __call__(self, record: Mapping[str, np.ndarray]) -> np.ndarray:
+    def __call__(self, record: Mapping[str, Array]) -> Array:
         fresh = record["episode_step"] == 1  # first step of an episode: forget the previous episode's steps
         row = {}
         for name, feat in FEATURES.items():

@@ -13,7 +13,9 @@ from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
+import torch
 
+from mapl.sim.arrays import Array, ArraySpace, host
 from mapl.sim.features import SOURCE_FIELDS, downsample
 from mapl.sim.state_record import FIELDS, REPLAY_FIELDS
 
@@ -84,6 +86,10 @@ class TrajectoryRecorder:
     steps long) emits its steps followed by copies of its terminal state up to ``horizon`` (the fall as an
     absorbing state), so the teacher also sees falls that happen right after a reset.
     When the record carries ``qpos`` (``REPLAY_FIELDS``), each trajectory keeps its joint states for replay.
+
+    The record may be numpy arrays or torch tensors on a device (the Warp backend's ``env.record``): the ring
+    of the last ``horizon`` steps then lives on that device, and only the windows that finish, and the done
+    flags, are copied to the host.
     """
 
     num_envs: int
@@ -94,7 +100,7 @@ class TrajectoryRecorder:
     short_falls: bool = False
     keep_steps: bool = True
     tag: int = 0
-    _ring: dict[str, np.ndarray] = field(default_factory=dict, init=False, repr=False)
+    _ring: dict[str, Array] = field(default_factory=dict, init=False, repr=False)
     _t: int = field(default=0, init=False)
 
     def __post_init__(self) -> None:
@@ -104,7 +110,10 @@ class TrajectoryRecorder:
         self._episode = np.zeros(self.num_envs, np.int64)  # steps recorded in the current episode
         self.emitted = 0
 
-    def _allocate(self, record: Mapping[str, np.ndarray]) -> None:
+    def _allocate(self, record: Mapping[str, Array]) -> None:
+        first = record["done"]
+        device = first.device if isinstance(first, torch.Tensor) else None
+        self._space = ArraySpace("torch", device) if device is not None else ArraySpace("numpy")
         for name in (*SOURCE_FIELDS, "episode_step"):
             shape, dtype, _ = FIELDS[name]
             if name not in record:
@@ -114,12 +123,12 @@ class TrajectoryRecorder:
                     f"state record field {name!r} has shape {np.shape(record[name])}, "
                     f"expected {(self.num_envs, *shape)}"
                 )
-            self._ring[name] = np.zeros((self.num_envs, self.horizon, *shape), dtype)
+            self._ring[name] = self._space.zeros((self.num_envs, self.horizon, *shape), dtype)
         for name, (shape, dtype, _) in REPLAY_FIELDS.items():
-            if np.shape(record.get(name)) == (self.num_envs, *shape):
-                self._ring[name] = np.zeros((self.num_envs, self.horizon, *shape), dtype)
+            if name in record and np.shape(record[name]) == (self.num_envs, *shape):
+                self._ring[name] = self._space.zeros((self.num_envs, self.horizon, *shape), dtype)
 
-    def add(self, record: Mapping[str, np.ndarray]) -> int:
+    def add(self, record: Mapping[str, Array]) -> int:
         """Record one env step for all envs; returns how many trajectories finished on it."""
         if not self._ring:
             self._allocate(record)
@@ -129,7 +138,7 @@ class TrajectoryRecorder:
         self._t += 1
         self._count += 1
         self._episode += 1
-        done = np.asarray(record["done"]).astype(bool)
+        done = host(record["done"]).astype(bool)
         full = self._count >= self.horizon
         emit = full
         if self.terminal_windows:
@@ -139,7 +148,7 @@ class TrajectoryRecorder:
             self._emit(np.flatnonzero(emit), slot, record, self._window(np.flatnonzero(emit), slot))
         if self.short_falls:
             short = done & (self._episode < self.horizon) & (self._episode >= self.states) & ~emit
-            short &= ~np.asarray(record["time_out"]).astype(bool)
+            short &= ~host(record["time_out"]).astype(bool)
             if short.any():
                 envs = np.flatnonzero(short)
                 self._emit(envs, slot, record, self._padded_window(envs, slot))
@@ -159,19 +168,25 @@ class TrajectoryRecorder:
         k = np.minimum(np.arange(self.horizon)[None, :], length - 1)
         return (slot - length + 1 + k) % self.horizon
 
-    def _emit(self, envs: np.ndarray, slot: int, record: Mapping[str, np.ndarray], cols: np.ndarray) -> None:
-        rows = envs[:, None]
-        steps = {name: ring[rows, cols] for name, ring in self._ring.items()}
+    def _emit(self, envs: np.ndarray, slot: int, record: Mapping[str, Array], cols: np.ndarray) -> None:
+        rows, at = self._space.index(envs[:, None]), self._space.index(np.ascontiguousarray(cols))
+        steps = {name: host(ring[rows, at]) for name, ring in self._ring.items()}
+        index = self._space.index(envs)
         meta = {
             "env": envs.astype(np.int32),
             "start_step": steps.pop("episode_step")[:, 0].astype(np.int32),
-            "terminal": np.asarray(record["done"])[envs].astype(np.uint8),
-            "time_out": np.asarray(record["time_out"])[envs].astype(np.uint8),
-            "terrain_type": np.asarray(record["terrain_type"])[envs].astype(np.int16),
-            "terrain_level": np.asarray(record["terrain_level"])[envs].astype(np.int16),
+            "terminal": _rows(record["done"], index).astype(np.uint8),
+            "time_out": _rows(record["time_out"], index).astype(np.uint8),
+            "terrain_type": _rows(record["terrain_type"], index).astype(np.int16),
+            "terrain_level": _rows(record["terrain_level"], index).astype(np.int16),
             "tag": np.full(len(envs), self.tag, np.int64),
         }
         qpos = steps.pop("qpos")[:, REPLAY_STRIDE - 1 :: REPLAY_STRIDE] if "qpos" in steps else None
         features = downsample(steps, self.states)
         self.sink.extend(features, meta, self.horizon, steps if self.keep_steps else None, qpos)
         self.emitted += len(envs)
+
+
+def _rows(x: Array, index: Array) -> np.ndarray:
+    """Rows ``index`` of a record field, on the host."""
+    return host(x[index]) if isinstance(x, torch.Tensor) else np.asarray(x)[index]
