@@ -1,7 +1,7 @@
 """The warp backend's figures for docs/gpu.md, in one command on a GPU machine (or, as a check, on CPU).
 
     python benchmarks/bench_gpu.py                                   # CUDA: the full set, about 10 min
-    python benchmarks/bench_gpu.py --device cpu --worlds 16 --ppo-iterations 2 --walk-minutes 0  # a CPU check
+    python benchmarks/bench_gpu.py --device cpu --worlds 16 --mapl-worlds 16 --ppo-iterations 2 --walk-minutes 0  # a CPU check
 
 Prints one JSON object and writes it to ``--out``:
 
@@ -10,6 +10,9 @@ Prints one JSON object and writes it to ``--out``:
   backend at 1024 for comparison; env steps are policy steps of one robot (4 physics sub-steps each); and
   ``arithmetic_ms_per_step``: the same step with the physics replaced by a stand-in that returns one real step's
   state (``bench_env_throughput.host_only_rate``), i.e. what the env's torch arithmetic costs on the device;
+- ``mapl_step``: policy steps/s of the same env at ``--mapl-worlds`` on the plane with MAPL's per-step work
+  added, the learned reward (paper-width scorer, per-head prompt inputs) and the trajectory recorder, against
+  the env alone, so the cost of scoring every world every step on the device shows;
 - ``ppo``: seconds per PPO iteration at the paper preset (4096 envs, 512-256-128) on the plane, median of the
   iterations after the first, from RSL-RL's ``train.log``;
 - ``walk``: wall-clock seconds from the start of ``mapl train --method expert --backend warp --preset paper``
@@ -60,6 +63,46 @@ def env_rate(terrain: str, worlds: int, backend: str, device: str, steps: int) -
     return rate, arithmetic_ms
 
 
+def mapl_step_rate(worlds: int, device: str, steps: int) -> dict[str, float]:
+    """Policy steps/s of the warp env alone and with MAPL's learned reward and trajectory recorder on it."""
+    from mapl.config.methods import MaplConfig
+    from mapl.methods.mapl import head_inputs, queries_of
+    from mapl.rewards.lambdas import LAMBDA_PRESETS, resolve_lambdas
+    from mapl.rewards.learned import LearnedReward
+    from mapl.rewards.wrapper import RewardWrapper
+    from mapl.scoring.model import PreferenceScorer, ScorerConfig
+    from mapl.sim.features import STATE_DIM
+    from mapl.trajectories.buffer import TrajectoryBuffer
+    from mapl.trajectories.recorder import TrajectoryRecorder
+
+    env = RewardWrapper(make_vec_env("plane", worlds, seed=0, device=device, **{"physics.backend": "warp"}))
+    scorer = PreferenceScorer(ScorerConfig(input_dim=STATE_DIM, head_inputs=head_inputs(queries_of(MaplConfig()))))
+    scorer.normalise_heads(torch.randn(4096, STATE_DIM))
+    lam = resolve_lambdas(scorer.objectives, LAMBDA_PRESETS["plane"])
+    reward = LearnedReward(scorer, lam, worlds, interval=10, device=env.device, space=env.arr)
+    recorder = TrajectoryRecorder(worlds, TrajectoryBuffer(4 * worlds))
+    gen = torch.Generator().manual_seed(0)
+    actions = [(torch.rand(worlds, 12, generator=gen) * 2 - 1).to(env.device) for _ in range(4)]
+
+    def rate() -> float:
+        for k in range(3):
+            env.step(actions[k % 4])
+        start = time.perf_counter()
+        for k in range(steps):
+            env.step(actions[k % 4])
+        if env.device.type == "cuda":
+            torch.cuda.synchronize()
+        return steps * worlds / (time.perf_counter() - start)
+
+    alone = rate()
+    env.reward = reward
+    env.step_hooks.append(lambda e: recorder.add(e.record))
+    with_mapl = rate()
+    env.close()
+    return {"worlds": worlds, "env_steps_per_s": round(alone), "with_mapl_steps_per_s": round(with_mapl),
+            "trajectories_recorded": recorder.emitted}  # fmt: skip
+
+
 def ppo_seconds(device: str, iterations: int, num_envs: int | None) -> dict[str, float]:
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "run"
@@ -107,6 +150,7 @@ def main() -> None:
     p.add_argument("--worlds", type=int, nargs="+", default=[1024, 4096, 8192])
     p.add_argument("--terrains", nargs="+", default=["plane", "stairs"])
     p.add_argument("--steps", type=int, default=200, help="timed env steps per figure")
+    p.add_argument("--mapl-worlds", type=int, default=4096, help="0: skip the MAPL step figure")
     p.add_argument("--ppo-iterations", type=int, default=6)
     p.add_argument("--ppo-envs", type=int, default=None, help="default: the paper preset's 4096")
     p.add_argument("--walk-minutes", type=float, default=5.0, help="0: skip the time-to-walk run")
@@ -137,6 +181,9 @@ def main() -> None:
             result["env"].append({"terrain": terrain, "backend": "warp", "worlds": worlds, "steps_per_s": round(rate),
                                   "arithmetic_ms_per_step": round(ms, 2)})  # fmt: skip
             print(json.dumps(result["env"][-1]), flush=True)
+    if args.mapl_worlds > 0:
+        result["mapl_step"] = mapl_step_rate(args.mapl_worlds, args.device, args.steps)
+        print(json.dumps({"mapl_step": result["mapl_step"]}), flush=True)
     if args.ppo_iterations > 1:
         result["ppo"] = ppo_seconds(args.device, args.ppo_iterations, args.ppo_envs)
         print(json.dumps({"ppo": result["ppo"]}), flush=True)
