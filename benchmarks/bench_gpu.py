@@ -1,7 +1,8 @@
 """The warp backend's figures for docs/gpu.md, in one command on a GPU machine (or, as a check, on CPU).
 
     python benchmarks/bench_gpu.py                                   # CUDA: the full set, about 10 min
-    python benchmarks/bench_gpu.py --device cpu --worlds 16 --mapl-worlds 16 --ppo-iterations 2 --walk-minutes 0  # a CPU check
+    python benchmarks/bench_gpu.py --device cpu --worlds 16 --mapl-worlds 16 --ppo-iterations 2 \
+        --walk-minutes 0                                             # a CPU check
 
 Prints one JSON object and writes it to ``--out``:
 
