@@ -5,6 +5,7 @@
     python benchmarks/bench_scorer_training.py --threads 2   # torch threads while training (default 1)
     python benchmarks/bench_scorer_training.py --busy        # beside a CPU-bound process (a busy loop)
     python benchmarks/bench_scorer_training.py --cpu-preset --inputs prompt --pairs 1000   # a MAPL round's default
+    python benchmarks/bench_scorer_training.py --precision bf16  # matrix products in bfloat16 (autocast)
 
 Pairs are synthetic (random state features with a known preference rule); the cost does not depend on it.
 """
@@ -22,7 +23,7 @@ import torch
 from mapl.config.methods import MaplConfig
 from mapl.methods.mapl import head_inputs, queries_of
 from mapl.scoring.model import PreferenceScorer, ScorerConfig
-from mapl.scoring.train import PairData, ScorerTrainConfig, train_scorer
+from mapl.scoring.train import PRECISIONS, PairData, ScorerTrainConfig, train_scorer
 from mapl.sim.features import STATE_DIM
 
 
@@ -34,6 +35,7 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=ScorerTrainConfig.threads, help="0: torch's default")
     parser.add_argument("--busy", action="store_true", help="run beside another CPU-bound process")
     parser.add_argument("--inputs", choices=("all", "prompt"), default="all", help="mapl.scorer_inputs")
+    parser.add_argument("--precision", choices=PRECISIONS, default="fp32", help="mapl.scorer_train.precision")
     args = parser.parse_args()
     burner = multiprocessing.Process(target=_spin, daemon=True) if args.busy else None
     if burner is not None:
@@ -47,7 +49,8 @@ def main() -> None:
         arch["head_inputs"] = head_inputs(queries_of(MaplConfig()))
     model = PreferenceScorer(ScorerConfig(input_dim=STATE_DIM, **arch))
     start = time.perf_counter()
-    result = train_scorer(model, PairData(x, y), ScorerTrainConfig(epochs=args.epochs, threads=args.threads))
+    result = train_scorer(model, PairData(x, y), ScorerTrainConfig(epochs=args.epochs, threads=args.threads,
+                                                                              precision=args.precision))
     elapsed = time.perf_counter() - start
     if burner is not None:
         burner.terminate()
@@ -58,6 +61,7 @@ def main() -> None:
                 "epochs": args.epochs,
                 "scorer": "cpu preset" if args.cpu_preset else "paper",
                 "inputs": args.inputs,
+                "precision": args.precision,
                 "seconds": round(elapsed, 1),
                 "torch_threads": args.threads or torch.get_num_threads(),
                 "beside_a_busy_process": args.busy,

@@ -57,6 +57,24 @@ def test_scorer_learns_a_known_preference_function():
     assert set(result["val_accuracy"]) == {"a", "b"} and result["train_loss"][-1] < result["train_loss"][0]
 
 
+def test_bf16_training_learns_the_same_preference_function_and_keeps_float32_weights():
+    rng = np.random.default_rng(0)
+    train, test = synthetic_pairs(2000, rng), synthetic_pairs(300, rng)
+    accuracy, losses = {}, {}
+    for precision in ("fp32", "bf16"):
+        torch.manual_seed(0)
+        model = PreferenceScorer(ScorerConfig(objectives=["a", "b"], **SMALL))
+        cfg = ScorerTrainConfig(epochs=15, batch_size=64, lr_schedule=[(2e-3, 10), (5e-4, 15)], precision=precision)
+        losses[precision] = train_scorer(model, train, cfg)["train_loss"]
+        accuracy[precision] = pair_accuracy(model, test)
+        assert all(p.dtype == torch.float32 for p in model.parameters())
+    assert min(accuracy["bf16"].values()) >= 0.9, accuracy
+    assert abs(losses["bf16"][-1] - losses["fp32"][-1]) < 0.1 * losses["fp32"][-1], losses
+    assert losses["bf16"] != losses["fp32"]  # the products really ran in bfloat16
+    with pytest.raises(ConfigError, match="precision"):
+        ScorerTrainConfig(precision="fp16")
+
+
 def test_a_head_with_its_own_inputs_ignores_every_other_column_in_both_paths():
     torch.manual_seed(0)
     inputs = [[0, 1, 19], [13]]

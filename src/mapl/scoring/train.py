@@ -20,6 +20,9 @@ from mapl.errors import ConfigError
 from mapl.scoring.model import PreferenceScorer
 
 
+PRECISIONS = ("fp32", "bf16")
+
+
 @dataclass
 class ScorerTrainConfig:
     """Paper appendix: batch 32, 80 epochs, learning rate 4e-5 to epoch 20, 3e-5 to 70, 8e-5 to 80."""
@@ -35,10 +38,16 @@ class ScorerTrainConfig:
     # Intra-op threads while training (0: leave torch's setting). One is measured fastest for the CPU-preset
     # scorer and keeps a round from collapsing when another process shares the cores (docs/benchmarks.md).
     threads: int = 1
+    # "bf16": the forward and backward matrix products in bfloat16 (torch autocast; weights, Adam and the loss stay
+    # float32). About 1.5x faster rounds on CPUs with native bf16 (AVX-512 BF16, AMX), slower on others; not the
+    # default: the paper's results and ours were trained in float32.
+    precision: str = "fp32"
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.label_noise < 1.0:
             raise ConfigError(f"scorer_train.label_noise must be in [0, 1), got {self.label_noise}")
+        if self.precision not in PRECISIONS:
+            raise ConfigError(f"scorer_train.precision must be one of {', '.join(PRECISIONS)}, got {self.precision!r}")
         if int(self.threads) < 0:
             raise ConfigError(f"scorer_train.threads must be >= 0, got {self.threads}")
 
@@ -171,6 +180,7 @@ def train_scorer(
         from tqdm import tqdm
 
         epochs = tqdm(epochs, desc="scorer", unit="epoch", leave=False)
+    autocast = torch.autocast(states.device.type, torch.bfloat16, enabled=cfg.precision == "bf16")
     with torch_threads(int(cfg.threads)), flat_parameters(model) as whole:
         opt = torch.optim.Adam([whole], lr=cfg.lr_at(0), weight_decay=cfg.weight_decay, fused=True)
         for epoch in epochs:
@@ -183,7 +193,8 @@ def train_scorer(
                 idx = torch.as_tensor(order[i : i + cfg.batch_size])
                 s = states[idx]
                 b, _, m, d = s.shape
-                scores = model(s.reshape(b * 2, m, d)).reshape(b, 2, m, -1)
+                with autocast:
+                    scores = model(s.reshape(b * 2, m, d)).float().reshape(b, 2, m, -1)
                 loss = bradley_terry_loss(scores[:, 0], scores[:, 1], targets[idx], cfg.label_noise)
                 whole.grad.zero_()
                 loss.backward()
