@@ -49,8 +49,9 @@ def main() -> None:
         arch["head_inputs"] = head_inputs(queries_of(MaplConfig()))
     model = PreferenceScorer(ScorerConfig(input_dim=STATE_DIM, **arch))
     start = time.perf_counter()
-    result = train_scorer(model, PairData(x, y), ScorerTrainConfig(epochs=args.epochs, threads=args.threads,
-                                                                              precision=args.precision))
+    result = train_scorer(
+        model, PairData(x, y), ScorerTrainConfig(epochs=args.epochs, threads=args.threads, precision=args.precision)
+    )
     elapsed = time.perf_counter() - start
     if burner is not None:
         burner.terminate()

@@ -19,7 +19,6 @@ from torch import nn
 from mapl.errors import ConfigError
 from mapl.scoring.model import PreferenceScorer
 
-
 PRECISIONS = ("fp32", "bf16")
 
 
