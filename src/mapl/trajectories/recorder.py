@@ -111,7 +111,7 @@ class TrajectoryRecorder:
         self.emitted = 0
 
     def _allocate(self, record: Mapping[str, Array]) -> None:
-        first = record["done"]
+        first = record.get("done") if isinstance(record, dict) else record["done"]
         device = first.device if isinstance(first, torch.Tensor) else None
         self._space = ArraySpace("torch", device) if device is not None else ArraySpace("numpy")
         for name in (*SOURCE_FIELDS, "episode_step"):
