@@ -151,7 +151,7 @@ class LearnedReward:
                 if self.blend_left == 0:
                     self.previous = None
             sigma = heads @ self.lambdas
-        # converted outside inference mode: the potential difference updates its copy of sigma in place
+        # converted outside this block: a tensor made in inference mode cannot be updated in place outside it
         if on_torch:
             sigma, heads = sigma.to(states.device, torch.float64), heads.to(states.device)
         else:

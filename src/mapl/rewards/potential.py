@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from mapl.sim.arrays import Array, ArraySpace
+from mapl.sim.arrays import Array, ArraySpace, namespace
 
 BOUNDARIES = ("paper", "critic")
 
@@ -49,18 +49,20 @@ class PotentialDifference:
         taken as ``absorbing_potential`` (0: the boundary condition under which potential-based shaping leaves
         the optimal policy alone, Ng et al. 1999); otherwise a fall would earn phi(s_T) as if the robot stayed
         in s_T forever. ``time_out``: envs whose episode was cut here (used by ``boundary="critic"``)."""
+        xp = namespace(self.prev)
         fresh = episode_step == 1
         if self.boundary == "critic":
             self.prev[fresh] = 0.0
         reward = phi - self.prev
+        # where() rather than a masked read: on a GPU a boolean gather waits for the device
         if absorbing is not None:
-            reward[absorbing] = absorbing_potential - self.prev[absorbing]
+            reward = xp.where(absorbing, absorbing_potential - self.prev, reward)
         if self.boundary == "paper":
             reward[fresh] = 0.0
             if self._restart:
                 reward[:] = 0.0
         elif time_out is not None:
-            reward[time_out] *= 1.0 - self.gamma
+            reward = xp.where(time_out, reward * (1.0 - self.gamma), reward)
         self._restart = False
-        self.prev = phi
+        self.prev[...] = phi  # in place: under RSL-RL's inference mode phi is an inference tensor
         return reward

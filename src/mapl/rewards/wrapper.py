@@ -55,7 +55,8 @@ class RewardWrapper:
         """The reward as PPO's float32 tensor: non-finite values and faulted steps give 0."""
         if isinstance(value, torch.Tensor):
             value = torch.nan_to_num(value.to(torch.float64), nan=0.0, posinf=0.0, neginf=0.0)
-            value[torch.from_numpy(self.env.step_faults).to(value.device)] = 0.0
+            if self.env.step_faults.any():  # checked on the host: no copy to the device on a normal step
+                value[torch.from_numpy(self.env.step_faults).to(value.device)] = 0.0
             return value.to(device, torch.float32)
         value = np.nan_to_num(np.asarray(value, dtype=np.float64), nan=0.0, posinf=0.0, neginf=0.0)
         value[self.env.step_faults] = 0.0

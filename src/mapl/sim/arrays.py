@@ -72,8 +72,11 @@ class ArraySpace:
         return self.kind == "torch"
 
     def zeros(self, shape: tuple[int, ...] | int, dtype: Any = None) -> Array:
-        """Zeros of ``dtype`` (a numpy dtype; float64 by default) in this space."""
-        return self.asarray(np.zeros(shape, dtype=dtype or np.float64))
+        """Zeros of ``dtype`` (a numpy dtype; float64 by default) in this space, allocated there."""
+        dtype = np.dtype(dtype or np.float64)
+        if self.is_torch:
+            return torch.zeros(shape, dtype=torch.from_numpy(np.zeros(0, dtype)).dtype, device=self.device)
+        return np.zeros(shape, dtype=dtype)
 
     def asarray(self, x: Any) -> Array:
         """A host array (or nested list) in this space, keeping its numpy dtype; numpy input is not copied."""
