@@ -46,19 +46,25 @@ TIMES = re.compile(r"Collection time:\s*([\d.]+)s.*?Learning time:\s*([\d.]+)s",
 TRAIN = [sys.executable, "-c", "import sys; from mapl.cli import main; sys.exit(main())", "train"]
 
 
-def env_rate(terrain: str, worlds: int, backend: str, device: str, steps: int) -> tuple[float, float]:
-    """Policy steps/s of the env, and milliseconds per step of everything but the physics."""
-    env = make_vec_env(terrain, worlds, seed=0, device=device, **{"physics.backend": backend})
+def step_rate(env, steps: int) -> float:
+    """Policy steps/s of ``env.step`` under four fixed random actions, after three warm-up steps (the first
+    compiles and captures the graph)."""
     gen = torch.Generator().manual_seed(0)
-    actions = [(torch.rand(worlds, 12, generator=gen) * 2 - 1).to(env.device) for _ in range(4)]
-    for k in range(3):  # compile, capture the graph, warm up
+    actions = [(torch.rand(env.num_envs, 12, generator=gen) * 2 - 1).to(env.device) for _ in range(4)]
+    for k in range(3):
         env.step(actions[k % 4])
     start = time.perf_counter()
     for k in range(steps):
         env.step(actions[k % 4])
     if env.device.type == "cuda":
         torch.cuda.synchronize()
-    rate = steps * worlds / (time.perf_counter() - start)
+    return steps * env.num_envs / (time.perf_counter() - start)
+
+
+def env_rate(terrain: str, worlds: int, backend: str, device: str, steps: int) -> tuple[float, float]:
+    """Policy steps/s of the env, and milliseconds per step of everything but the physics."""
+    env = make_vec_env(terrain, worlds, seed=0, device=device, **{"physics.backend": backend})
+    rate = step_rate(env, steps)
     arithmetic_ms = 1000 * worlds / host_only_rate(env, steps)
     env.close()
     return rate, arithmetic_ms
@@ -82,23 +88,10 @@ def mapl_step_rate(worlds: int, device: str, steps: int) -> dict[str, float]:
     lam = resolve_lambdas(scorer.objectives, LAMBDA_PRESETS["plane"])
     reward = LearnedReward(scorer, lam, worlds, interval=10, device=env.device, space=env.arr)
     recorder = TrajectoryRecorder(worlds, TrajectoryBuffer(4 * worlds))
-    gen = torch.Generator().manual_seed(0)
-    actions = [(torch.rand(worlds, 12, generator=gen) * 2 - 1).to(env.device) for _ in range(4)]
-
-    def rate() -> float:
-        for k in range(3):
-            env.step(actions[k % 4])
-        start = time.perf_counter()
-        for k in range(steps):
-            env.step(actions[k % 4])
-        if env.device.type == "cuda":
-            torch.cuda.synchronize()
-        return steps * worlds / (time.perf_counter() - start)
-
-    alone = rate()
+    alone = step_rate(env, steps)
     env.reward = reward
     env.step_hooks.append(lambda e: recorder.add(e.record))
-    with_mapl = rate()
+    with_mapl = step_rate(env, steps)
     env.close()
     return {"worlds": worlds, "env_steps_per_s": round(alone), "with_mapl_steps_per_s": round(with_mapl),
             "trajectories_recorded": recorder.emitted}  # fmt: skip
