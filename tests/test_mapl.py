@@ -190,6 +190,19 @@ def test_raw_heads_an_offset_and_a_blended_swap_reach_the_reward_ppo_sees(tmp_pa
     assert "swap_blend: 1" in cfg and "normalise_heads: false" in cfg
 
 
+def test_fine_tune_rounds_go_on_from_the_last_scorer_for_their_own_epochs_also_after_a_resume(tmp_path):
+    run = tmp_path / "finetune"
+    flags = [*TINY, "--set", "mapl.scorer_update=finetune", "--set", "mapl.finetune_epochs=1"]
+    assert main(["train", "--iterations", "3", "--out", str(run), *flags]) == 0
+    first = torch.load(run / "checkpoints" / "scorer.pt", weights_only=True)["state_dict"]
+    assert main(["train", "--resume", "--iterations", "2", "--out", str(run), "--no-progress"]) == 0
+    rounds = [json.loads(line) for line in (run / "rounds.jsonl").read_text().splitlines()]
+    assert [(r["epochs"], r["fine_tuned"]) for r in rounds] == [(2, False), (1, True), (1, True)]
+    last = torch.load(run / "checkpoints" / "scorer.pt", weights_only=True)["state_dict"]
+    assert torch.equal(first["feature_mean"], last["feature_mean"])  # the scale round 0 was trained on
+    assert not torch.equal(first["embed.weight"], last["embed.weight"])
+
+
 def test_early_rounds_run_before_the_regular_schedule_and_resume_on_it(tmp_path):
     run = tmp_path / "early"
     flags = [*TINY, "--update-every", "3", "--set", "mapl.early_updates=[1, 2, 9]"]  # the last flag wins

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import copy
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
@@ -75,6 +78,25 @@ def test_bf16_training_learns_the_same_preference_function_and_keeps_float32_wei
         ScorerTrainConfig(precision="fp16")
 
 
+def test_a_fine_tune_starts_from_the_trained_scorer_and_keeps_its_feature_scale():
+    rng = np.random.default_rng(1)
+    first, shifted = synthetic_pairs(1000, rng), synthetic_pairs(1000, rng)
+    shifted.states[..., 7] = 3.0 * shifted.states[..., 7] + 2.0  # a column no objective reads, on a new scale
+    cfg = ScorerTrainConfig(epochs=8, batch_size=64, lr_schedule=[(2e-3, 8)])
+    torch.manual_seed(0)
+    model = PreferenceScorer(ScorerConfig(objectives=["a", "b"], **SMALL))
+    train_scorer(model, first, cfg)
+    mean, std = model.feature_mean.clone(), model.feature_std.clone()
+    warm = train_scorer(copy.deepcopy(model), shifted, replace(cfg, epochs=2), warm=True)["train_loss"]
+    fresh_model = PreferenceScorer(ScorerConfig(objectives=["a", "b"], **SMALL))
+    fresh = train_scorer(fresh_model, shifted, replace(cfg, epochs=2))["train_loss"]
+    assert warm[0] < 0.8 * fresh[0], (warm, fresh)  # it goes on from what was learned
+    assert not torch.equal(fresh_model.feature_mean, mean)  # from scratch: fitted on the new states
+    tuned = copy.deepcopy(model)
+    train_scorer(tuned, shifted, replace(cfg, epochs=1), warm=True)
+    assert torch.equal(tuned.feature_mean, mean) and torch.equal(tuned.feature_std, std)
+
+
 def test_a_head_with_its_own_inputs_ignores_every_other_column_in_both_paths():
     torch.manual_seed(0)
     inputs = [[0, 1, 19], [13]]
@@ -140,6 +162,30 @@ def test_the_per_state_path_computes_what_the_transformer_encoder_computes():
     other = seq.clone()
     other[:, 1:] = torch.randn(5, 5, STATE_DIM)
     assert torch.allclose(model(other)[:, 0], model(seq)[:, 0], atol=1e-5)
+
+
+@pytest.mark.parametrize("inputs", [None, [[0, 1, 19], [13, 2]]])
+def test_the_folded_inference_path_scores_what_the_layers_compute_and_follows_every_weight_change(inputs):
+    torch.manual_seed(0)
+    model = PreferenceScorer(ScorerConfig(objectives=["a", "b"], head_inputs=inputs, **SMALL)).eval()
+    for norm in (m for m in model.modules() if isinstance(m, torch.nn.LayerNorm)):  # not the identity they start as
+        norm.weight.data.uniform_(0.5, 1.5)
+        norm.bias.data.normal_(0.0, 0.3)
+    model.set_feature_normalisation(torch.randn(STATE_DIM), torch.rand(STATE_DIM) + 0.5)
+    states = torch.randn(1500, STATE_DIM)  # several blocks of rows
+    with torch.inference_mode():
+        folded = model.score_states(states)
+    layers = model.score_states(states)  # with autograd on: the unfolded layers
+    assert torch.allclose(folded, layers, rtol=1e-5, atol=1e-5) and not torch.equal(folded, layers)
+    with torch.no_grad():
+        model.trunk.layers[1].linear2.weight.mul_(2.0)  # in place: the folded form must notice
+        again = model.score_states(states)
+    assert not torch.allclose(again, folded, atol=1e-3)
+    assert torch.allclose(again, model.score_states(states), rtol=1e-5, atol=1e-5)
+    train_scorer(model, synthetic_pairs(64, np.random.default_rng(0), m=2), ScorerTrainConfig(epochs=1))
+    with torch.no_grad():  # trained through flat views, normalisation refitted
+        trained = model.score_states(states)
+    assert torch.allclose(trained, model.score_states(states), rtol=1e-5, atol=1e-5)
 
 
 def test_training_dropout_has_the_transformer_encoders_distribution():

@@ -46,7 +46,8 @@ class MaplConfig:
     label_falls: bool = False  # falls in an episode's first H steps become padded trajectories too
     pair_sampling: str = "matched"  # "matched": partners with similar commands; "random": any two trajectories
     match_neighbours: int = 10
-    scorer_update: str = "retrain"  # or "finetune"
+    scorer_update: str = "retrain"  # or "finetune": each round after the first goes on from the last scorer
+    finetune_epochs: int = 20  # epochs of a fine-tune round (the first round, from scratch: scorer_train.epochs)
     reward_mode: str = "potential"  # the paper's r_t = sigma(s_t) - sigma(s_{t-1}); "score": r_t = sigma(s_t)
     reward_scale: float = 1.0
     reward_offset: float = 0.0  # a constant added to every step's reward (before reward_scale)
@@ -121,7 +122,7 @@ class MaplConfig:
         if self.scorer_update not in ("retrain", "finetune"):
             raise ConfigError(f"scorer_update must be 'retrain' or 'finetune', got {self.scorer_update!r}")
         for name in ("votes", "horizon", "states", "buffer_size", "initial_trajectories", "initial_pairs",
-                     "update_every", "pairs_per_update", "max_training_pairs"):  # fmt: skip
+                     "update_every", "pairs_per_update", "max_training_pairs", "finetune_epochs"):  # fmt: skip
             if int(getattr(self, name)) < 1:
                 raise ConfigError(f"mapl.{name} must be >= 1")
         if self.horizon % self.states:

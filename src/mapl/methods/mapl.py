@@ -20,7 +20,7 @@ from __future__ import annotations
 import copy
 import json
 import time
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Any
 
@@ -238,15 +238,18 @@ class MaplLoop:
     def _train(self, data: PairData) -> dict[str, Any]:
         if len(data) < 2:
             raise MaplError("fewer than 2 labelled pairs: the teacher failed on every batch (see the label summary)")
-        if self.scorer is None or self.cfg.scorer_update == "retrain":
+        warm = self.scorer is not None and self.cfg.scorer_update == "finetune"
+        if warm:
+            scorer = copy.deepcopy(self.scorer)
+        else:
             scorer_cfg = {"input_dim": STATE_DIM, "objectives": self.label_names, "head_inputs": self.head_inputs,
                           **self.cfg.scorer}  # fmt: skip
             scorer = PreferenceScorer(ScorerConfig(**scorer_cfg))
-        else:
-            scorer = copy.deepcopy(self.scorer)
         train_cfg = ScorerTrainConfig(**{"seed": int(self.state["round"]), **self.cfg.scorer_train})
+        if warm:
+            train_cfg = replace(train_cfg, epochs=int(self.cfg.finetune_epochs))
         started = time.perf_counter()
-        result = train_scorer(scorer, data, train_cfg, progress=self.progress)
+        result = train_scorer(scorer, data, train_cfg, progress=self.progress, warm=warm)
         train_seconds = time.perf_counter() - started
         # the head scale is set on the states the policy visits; an imported round has only its pairs' states
         states = stack_features(self.buffer.all().features) if len(self.buffer) else data.states
@@ -262,7 +265,7 @@ class MaplLoop:
         tmp.replace(path)
         return {"val_accuracy": result["val_accuracy"], "final_loss": result["train_loss"][-1],
                 "num_train": result["num_train"], "num_val": result["num_val"], "train_seconds": train_seconds,
-                **swap}  # fmt: skip
+                "epochs": train_cfg.epochs, "fine_tuned": warm, **swap}  # fmt: skip
 
     def _swap_change(self, old: PreferenceScorer, new: PreferenceScorer, states: torch.Tensor) -> dict[str, float]:
         """How much sigma moves when ``new`` replaces ``old``, on the buffer's states: the correlation of the two

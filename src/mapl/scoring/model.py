@@ -84,6 +84,7 @@ class PreferenceScorer(nn.Module):
             mask[k, cols] = 1.0
         # (K, D), fixed by the config: moves with the model's device but is not saved with its weights
         self.register_buffer("input_mask", mask if cfg.head_inputs else None, persistent=False)
+        self._folded_cache: _FoldedScorer | None = None
 
     @property
     def objectives(self) -> list[str]:
@@ -114,6 +115,8 @@ class PreferenceScorer(nn.Module):
         eval mode). In training, the attention dropout of that weight becomes dropping a head's value slice:
         the same distribution as ``nn.TransformerEncoderLayer``, at a fraction of the cost.
         """
+        if self.position is None and not (self.training or torch.is_grad_enabled()):
+            return self._folded().scores(states)
         z = (states - self.feature_mean) / self.feature_std
         if self.input_mask is None:
             return self._score_normalised(z, self.heads.values())
@@ -123,6 +126,14 @@ class PreferenceScorer(nn.Module):
         weight = torch.cat([head.weight for head in self.heads.values()])  # (K, E)
         bias = torch.cat([head.bias for head in self.heads.values()])
         return torch.einsum("kne,ke->nk", h, weight) + bias
+
+    def _folded(self) -> _FoldedScorer:
+        """The inference form of the current weights, rebuilt whenever a weight or the normalisation changed."""
+        tensors = [*self.parameters(), self.feature_mean, self.feature_std]
+        key = tuple((t.data_ptr(), t._version) for t in tensors)
+        if self._folded_cache is None or self._folded_cache.key != key:
+            self._folded_cache = _FoldedScorer(self, key)
+        return self._folded_cache
 
     def _score_normalised(self, z: torch.Tensor, outputs) -> torch.Tensor:
         """The lone-token path on normalised states (N, D): ``outputs`` applied to the final features."""
@@ -157,6 +168,64 @@ class PreferenceScorer(nn.Module):
 
     def describe(self) -> dict:
         return asdict(self.cfg)
+
+
+class _FoldedScorer:
+    """The lone-token path with no dropout, its linear maps folded together: the value and output projections
+    into one matrix (nothing nonlinear lies between them), each layer norm's scale and shift into the product
+    after it, and the heads' input masks into per-head embeddings. About a third fewer products per state than
+    the unfolded path, on rows taken a block at a time so the activations stay in cache (the policy-time
+    reward scores every env on every step); the same function to float32 rounding (tests/test_scoring.py)."""
+
+    ROWS = 512  # trunk rows per block: the four (rows, ff_dim) activations fit a core's L2 at the CPU preset
+
+    @torch.no_grad()
+    def __init__(self, model: PreferenceScorer, key: tuple) -> None:
+        self.key = key
+        self.mean, self.std = model.feature_mean.clone(), model.feature_std.clone()
+        self.width = model.cfg.embed_dim
+        mask = model.input_mask
+        self.views = 1 if mask is None else mask.shape[0]
+        w, b = model.embed.weight, model.embed.bias
+        # per-head embeddings stacked (views * E, D): a masked column simply has no weight
+        self.embed_w = (w if mask is None else (w.unsqueeze(0) * mask.unsqueeze(1)).reshape(-1, w.shape[1])).clone()
+        self.embed_b = b.repeat(self.views)
+        self.layers = []
+        for layer in model.trunk.layers:
+            attn, d = layer.self_attn, layer.self_attn.embed_dim
+            out = attn.out_proj.weight @ attn.in_proj_weight[2 * d :]
+            out_b = attn.out_proj.weight @ attn.in_proj_bias[2 * d :] + attn.out_proj.bias
+            attn_w, attn_b = _fold_norm(layer.norm1, out, out_b)
+            ff_w, ff_b = _fold_norm(layer.norm2, layer.linear1.weight, layer.linear1.bias)
+            out_w, out_b = layer.linear2.weight.clone(), layer.linear2.bias.clone()
+            eps = (layer.norm1.eps, layer.norm2.eps)
+            self.layers.append((attn_w, attn_b, ff_w, ff_b, out_w, out_b, eps, layer.activation))
+        head_w = torch.cat([head.weight for head in model.heads.values()])  # (K, E)
+        head_b = torch.cat([head.bias for head in model.heads.values()])
+        self.head_w, self.head_b = _fold_norm(model.final_norm, head_w, head_b)
+        self.final_eps = model.final_norm.eps
+
+    def scores(self, states: torch.Tensor) -> torch.Tensor:
+        """Raw per-state scores (N, K) of states (N, D)."""
+        step = max(1, self.ROWS // self.views)
+        return torch.cat([self._block(states[i : i + step]) for i in range(0, states.shape[0], step)])
+
+    def _block(self, states: torch.Tensor) -> torch.Tensor:
+        f = nn.functional
+        n, e = states.shape[0], (self.width,)
+        x = f.linear((states - self.mean) / self.std, self.embed_w, self.embed_b).reshape(n * self.views, -1)
+        for attn_w, attn_b, ff_w, ff_b, out_w, out_b, eps, activation in self.layers:
+            x = x + f.linear(f.layer_norm(x, e, eps=eps[0]), attn_w, attn_b)
+            x = x + f.linear(activation(f.linear(f.layer_norm(x, e, eps=eps[1]), ff_w, ff_b)), out_w, out_b)
+        h = f.layer_norm(x, e, eps=self.final_eps)
+        if self.views == 1:
+            return f.linear(h, self.head_w, self.head_b)
+        return torch.einsum("nke,ke->nk", h.reshape(n, self.views, -1), self.head_w) + self.head_b
+
+
+def _fold_norm(norm: nn.LayerNorm, weight: torch.Tensor, bias: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(W', b')`` with ``W' y + b' = W norm(x) + b`` where ``y`` is ``x`` normalised without scale or shift."""
+    return (weight * norm.weight).contiguous(), weight @ norm.bias + bias
 
 
 class _Masks:

@@ -163,13 +163,18 @@ def flat_parameters(model: nn.Module) -> Iterator[nn.Parameter]:
 
 
 def train_scorer(
-    model: PreferenceScorer, data: PairData, cfg: ScorerTrainConfig, progress: bool = False
+    model: PreferenceScorer, data: PairData, cfg: ScorerTrainConfig, progress: bool = False, warm: bool = False
 ) -> dict[str, object]:
-    """Fit ``model`` on ``data``; returns losses per epoch and held-out accuracy per head."""
+    """Fit ``model`` on ``data``; returns losses per epoch and held-out accuracy per head.
+
+    ``warm``: ``model`` is already trained (a fine-tune), so it keeps the feature normalisation its weights were
+    fitted with; otherwise the normalisation is fitted on ``data``'s training states first.
+    """
     torch.manual_seed(cfg.seed)
     train, val = split_pairs(data, cfg.val_fraction, cfg.seed)
-    flat = train.states.reshape(-1, train.states.shape[-1])
-    model.set_feature_normalisation(torch.as_tensor(flat.mean(0)), torch.as_tensor(flat.std(0)))
+    if not warm:
+        flat = train.states.reshape(-1, train.states.shape[-1])
+        model.set_feature_normalisation(torch.as_tensor(flat.mean(0)), torch.as_tensor(flat.std(0)))
     states = torch.as_tensor(train.states, dtype=torch.float32)
     targets = torch.as_tensor(train.targets, dtype=torch.float32)
     rng = np.random.default_rng(cfg.seed)

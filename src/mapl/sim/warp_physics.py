@@ -58,7 +58,7 @@ class WarpPhysics:
         names = ("qpos", "qvel", "time", "ctrl", "sensordata", "qacc_warmstart")
         self.view = {name: wp.to_torch(getattr(self.d, name)) for name in names}
         self.torch_device = self.view["qpos"].device
-        self._graph = None
+        self._graph = self._capture() if self.device.is_cuda else None
 
     def _substeps(self) -> None:
         for _ in range(self.decimation):
@@ -72,7 +72,7 @@ class WarpPhysics:
         view["time"].copy_(state[:, ST_TIME])
         view["ctrl"].copy_(ctrl[:, 0])  # the env holds one target over the sub-steps
         with wp.ScopedDevice(self.device):
-            if self.device.is_cuda:
+            if self._graph is not None:
                 self._launch_graph()
             else:
                 self._substeps()
@@ -82,21 +82,29 @@ class WarpPhysics:
         out[:, ST_QVEL] = view["qvel"]
         sensor = view["sensordata"].to(torch.float64)
         bad = ~(torch.isfinite(out).all(dim=1) & torch.isfinite(sensor).all(dim=1))
-        view["qacc_warmstart"][bad] = 0.0  # the env resets these envs; clear what Warp would carry on
+        view["qacc_warmstart"].masked_fill_(bad[:, None], 0.0)  # the env resets these; clear what Warp carries on
         return out, sensor
 
+    def _capture(self):
+        """The sub-steps as one CUDA graph. A capture records kernels without running them, so they are compiled
+        and run once first; that warm-up moves the initial worlds, which no step sees (each step copies the env's
+        state in first), and the warm start it leaves behind is cleared."""
+        wp = self.wp
+        with wp.ScopedDevice(self.device):
+            self._substeps()
+            with wp.ScopedCapture() as capture:
+                self._substeps()
+            self.d.qacc_warmstart.zero_()
+            wp.synchronize_device(self.device)
+        return capture.graph
+
     def _launch_graph(self) -> None:
-        """The sub-steps as one CUDA graph (captured on the first call), ordered after torch's work and before
-        torch's next (Warp and torch each keep their own stream)."""
+        """The captured sub-steps, ordered after torch's work and before torch's next (Warp and torch each keep
+        their own stream)."""
         wp = self.wp
         torch_stream = wp.stream_from_torch(torch.cuda.current_stream(self.torch_device))
         warp_stream = wp.get_stream(self.device)
         warp_stream.wait_stream(torch_stream)
-        if self._graph is None:
-            self._substeps()  # compile and warm up before the capture
-            with wp.ScopedCapture() as capture:
-                self._substeps()
-            self._graph = capture.graph
         wp.capture_launch(self._graph)
         torch_stream.wait_stream(warp_stream)
 
