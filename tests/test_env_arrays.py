@@ -24,6 +24,8 @@ def test_torch_arithmetic_gives_the_numpy_envs_numbers(terrain):
     b = make_vec_env(terrain, 16, seed=1, arrays="torch", **kw)
     assert isinstance(b.state, torch.Tensor) and isinstance(a.state, np.ndarray)
     gen = torch.Generator().manual_seed(0)
+    start = torch.randint(0, 75, (16,), generator=gen)  # RSL-RL's init_at_random_ep_len writes these
+    a.episode_length_buf, b.episode_length_buf = start, start.clone()
     resets = 0
     for _ in range(200):  # random actions: falls, resets, curriculum moves, command resamples, pushes
         actions = torch.randn(16, 12, generator=gen) * 0.5

@@ -206,8 +206,8 @@ class _FoldedScorer:
         self.final_eps = model.final_norm.eps
 
     def scores(self, states: torch.Tensor) -> torch.Tensor:
-        """Raw per-state scores (N, K) of states (N, D)."""
-        step = max(1, self.ROWS // self.views)
+        """Raw per-state scores (N, K) of states (N, D); on a GPU in one block (its launches, not its cache, limit)."""
+        step = max(1, states.shape[0] if states.is_cuda else self.ROWS // self.views)
         return torch.cat([self._block(states[i : i + step]) for i in range(0, states.shape[0], step)])
 
     def _block(self, states: torch.Tensor) -> torch.Tensor:

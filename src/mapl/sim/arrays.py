@@ -47,6 +47,15 @@ def cast(x: Array, dtype: Any) -> Array:
     return np.asarray(x).astype(dtype)
 
 
+def fill_rows(x: Array, index: Array, value: float | bool) -> None:
+    """``x[index] = value`` along the first axis. On torch it is ``index_fill_``: a scalar index-put would first
+    copy the value to the device and wait for it, once per call."""
+    if isinstance(x, torch.Tensor):
+        x.index_fill_(0, index, value)
+    else:
+        x[index] = value
+
+
 def skip_uniform_draws(rng: np.random.Generator, count: int) -> None:
     """Move ``rng`` past ``count`` uniform doubles without drawing them, keeping the half-used 32-bit word that
     small-range ``integers`` leave behind (PCG64's ``advance`` alone would drop it)."""

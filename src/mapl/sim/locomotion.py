@@ -33,7 +33,7 @@ from tensordict import TensorDict
 from mapl.errors import ConfigError
 from mapl.rewards.expert import ExpertReward, tracking_ang_vel, tracking_lin_vel
 from mapl.sim import state_record as sr
-from mapl.sim.arrays import ARRAY_KINDS, Array, ArraySpace, host, norm, skip_uniform_draws
+from mapl.sim.arrays import ARRAY_KINDS, Array, ArraySpace, fill_rows, host, norm, skip_uniform_draws
 from mapl.sim.config import DEFAULT_JOINT_ANGLES, EnvConfig, make_env_config
 from mapl.sim.device_record import DeviceRecord
 from mapl.sim.physics import ST_QPOS, ST_QVEL, ST_TIME, make_physics
@@ -61,6 +61,8 @@ def resolve_device(device: str) -> torch.device:
         raise ConfigError(f"device {device!r} requested but CUDA is not available on this machine")
     if dev.type not in ("cpu", "cuda"):
         raise ConfigError(f"unsupported device {device!r}: use 'cpu' or 'cuda[:N]'")
+    if dev.type == "cuda" and dev.index is None:  # one index for torch and Warp, whose "cuda" may differ
+        dev = torch.device("cuda", torch.cuda.current_device())
     return dev
 
 
@@ -144,6 +146,7 @@ class LocomotionEnv(VecEnv):
         self.air_time_at_touchdown = z((n, 4))
         self.first_contact = z((n, 4), dtype=bool)
         self.episode_length = np.zeros(n, dtype=np.int64)  # host: resets and command resampling are found there
+        self.episode_step = self._counters_in_space()
         self.episode_sums = {name: z(n) for name in self.reward_term_names()}
         # terrain tiles: host arrays (the curriculum runs there), mirrored in the env's space (_mirror_tiles)
         self.terrain_levels = np.zeros(n, dtype=np.int64)
@@ -191,6 +194,13 @@ class LocomotionEnv(VecEnv):
     def episode_length_buf(self, value: torch.Tensor) -> None:
         # RSL-RL's init_at_random_ep_len writes random lengths here to desynchronise time-outs.
         self.episode_length[:] = np.asarray(value.cpu(), dtype=np.int64)
+        self.episode_step = self._counters_in_space()
+
+    def _counters_in_space(self) -> Array:
+        """The episode-step counters in the env's space: numpy's are the host counters themselves; torch's are a
+        copy, kept in step by the env (on the CPU, a tensor made from the host array would share its memory)."""
+        steps = self.arr.asarray(self.episode_length)
+        return self.arr.copy(steps) if self.arr.is_torch else steps
 
     def get_observations(self) -> TensorDict:
         return self.obs_buf
@@ -241,12 +251,13 @@ class LocomotionEnv(VecEnv):
         faults = self._detect_faults()
         self._refresh_state()
         self.episode_length += 1
+        if self.arr.is_torch:  # kept in step on the device instead of copied over every step
+            self.episode_step += 1
         self.common_step_counter += 1
 
         terminated = (
             self.base_contact | (xp.abs(self.roll) > self.cfg.max_roll) | (xp.abs(self.pitch) > self.cfg.max_pitch)
         )
-        self.episode_step = self.arr.asarray(self.episode_length)  # the host's counters, in the env's space
         time_outs = (self.episode_step >= self.max_episode_length) | faults
         terminated &= ~faults
         dones = terminated | time_outs
@@ -350,10 +361,11 @@ class LocomotionEnv(VecEnv):
         return self.arr.xp.nan_to_num(total, nan=0.0, posinf=0.0, neginf=0.0)
 
     def _episode_log(self, ids: np.ndarray) -> dict[str, float]:
-        log, index = {}, self.arr.index(ids)
-        for name, sums in self.episode_sums.items():
-            log[f"Episode_Reward/{name}"] = float(sums[index].mean() / self.cfg.episode_length_s)
-            sums[index] = 0.0
+        log, index, xp = {}, self.arr.index(ids), self.arr.xp
+        if self.episode_sums:  # one copy to the host for all terms (their sums are zeroed by the reset)
+            means = host(xp.stack([sums[index].mean() for sums in self.episode_sums.values()]))
+            for name, mean in zip(self.episode_sums, means, strict=True):
+                log[f"Episode_Reward/{name}"] = float(mean / self.cfg.episode_length_s)
         if self.terrain is not None:
             log["Curriculum/terrain_level"] = float(self.terrain_levels.mean())
         log["Episode/length_s"] = float(self.episode_length[ids].mean() * self.dt)
@@ -412,15 +424,17 @@ class LocomotionEnv(VecEnv):
         qvel = np.zeros((n, 18))
         vr = self.cfg.reset_base_vel_range
         qvel[:, QVEL_BASE] = self.rng.uniform(-vr, vr, size=(n, 6))
-        self.state[index, ST_TIME] = ROLLOUT_CLOCK
+        fill_rows(self.state[:, ST_TIME], index, ROLLOUT_CLOCK)
         self.state[index, ST_QPOS] = arr.asarray(qpos)
         self.state[index, ST_QVEL] = arr.asarray(qvel)
         for buffer in (self.sensor, self.actions, self.last_actions, self.last_dof_vel, self.feet_air_time):
-            buffer[index] = 0.0
-        self.last_contacts[index] = False
+            fill_rows(buffer, index, 0.0)
+        fill_rows(self.last_contacts, index, False)
         self.episode_length[ids] = 0
+        if arr.is_torch:
+            fill_rows(self.episode_step, index, 0)
         for sums in self.episode_sums.values():
-            sums[index] = 0.0
+            fill_rows(sums, index, 0.0)
         self._resample_commands(ids)
 
     def _resample_commands(self, ids: np.ndarray) -> None:

@@ -41,7 +41,7 @@ class WarpPhysics:
         self.wp, self.mjw = wp, mjw
         wp.config.quiet = True
         wp.init()
-        self.device = wp.get_device("cuda" if device.startswith("cuda") and ":" not in device else device)
+        self.device = wp.get_device(device)  # "cpu" or "cuda:N" (the env resolves a bare "cuda" to torch's index)
         self.decimation = decimation
         self.dt = float(model.opt.timestep)
         n = len(env_friction)
@@ -59,6 +59,8 @@ class WarpPhysics:
         self.view = {name: wp.to_torch(getattr(self.d, name)) for name in names}
         self.torch_device = self.view["qpos"].device
         self._graph = self._capture() if self.device.is_cuda else None
+        if self._graph is not None:  # made once: a Warp stream object per step would register a new event each time
+            self._torch_stream = wp.stream_from_torch(torch.cuda.current_stream(self.torch_device))
 
     def _substeps(self) -> None:
         for _ in range(self.decimation):
@@ -101,8 +103,7 @@ class WarpPhysics:
     def _launch_graph(self) -> None:
         """The captured sub-steps, ordered after torch's work and before torch's next (Warp and torch each keep
         their own stream)."""
-        wp = self.wp
-        torch_stream = wp.stream_from_torch(torch.cuda.current_stream(self.torch_device))
+        wp, torch_stream = self.wp, self._torch_stream
         warp_stream = wp.get_stream(self.device)
         warp_stream.wait_stream(torch_stream)
         wp.capture_launch(self._graph)
