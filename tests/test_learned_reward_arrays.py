@@ -72,9 +72,8 @@ def test_the_learned_reward_on_torch_arrays_gives_the_numpy_envs_numbers(mode, t
     torch.testing.assert_close(critic_b, critic_a, rtol=1e-5, atol=1e-6)
     assert len(traj_a) == len(traj_b) > 50
     np.testing.assert_array_equal(traj_a.ids, traj_b.ids)
-    for name in traj_a.meta:
-        np.testing.assert_array_equal(traj_a.meta[name], traj_b.meta[name], err_msg=name)
-    for name in traj_a.features:
-        np.testing.assert_array_equal(traj_a.features[name], traj_b.features[name], err_msg=name)
-    np.testing.assert_array_equal(traj_a.qpos, traj_b.qpos)
+    for got, expect in ((traj_b.meta, traj_a.meta), (traj_b.features, traj_a.features)):
+        for name in expect:  # the device's packed ring gives back each field's own dtype
+            np.testing.assert_array_equal(got[name], expect[name], err_msg=name, strict=True)
+    np.testing.assert_array_equal(traj_b.qpos, traj_a.qpos, strict=True)
     assert traj_a.meta["terminal"].any() and traj_a.meta["time_out"].any()

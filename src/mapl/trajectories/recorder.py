@@ -16,6 +16,7 @@ import numpy as np
 import torch
 
 from mapl.sim.arrays import Array, ArraySpace, host
+from mapl.sim.device_record import DeviceRecord
 from mapl.sim.features import SOURCE_FIELDS, downsample
 from mapl.sim.state_record import FIELDS, REPLAY_FIELDS
 
@@ -101,6 +102,7 @@ class TrajectoryRecorder:
     keep_steps: bool = True
     tag: int = 0
     _ring: dict[str, Array] = field(default_factory=dict, init=False, repr=False)
+    _packed: torch.Tensor | None = field(default=None, init=False, repr=False)  # (N, H, K) beside a DeviceRecord
     _t: int = field(default=0, init=False)
 
     def __post_init__(self) -> None:
@@ -127,14 +129,21 @@ class TrajectoryRecorder:
         for name, (shape, dtype, _) in REPLAY_FIELDS.items():
             if name in record and np.shape(record[name]) == (self.num_envs, *shape):
                 self._ring[name] = self._space.zeros((self.num_envs, self.horizon, *shape), dtype)
+        if isinstance(record, DeviceRecord):  # one packed ring: a step is one copy, a finished window one gather
+            self._ring = dict.fromkeys(self._ring)  # the names recorded; the values live in the packed ring
+            packed = record.packed
+            self._packed = packed.new_zeros((self.num_envs, self.horizon, packed.shape[1]))
 
     def add(self, record: Mapping[str, Array]) -> int:
         """Record one env step for all envs; returns how many trajectories finished on it."""
         if not self._ring:
             self._allocate(record)
         slot = self._t % self.horizon
-        for name, ring in self._ring.items():
-            ring[:, slot] = record[name]
+        if self._packed is not None:
+            self._packed[:, slot] = record.packed
+        else:
+            for name, ring in self._ring.items():
+                ring[:, slot] = record[name]
         self._t += 1
         self._count += 1
         self._episode += 1
@@ -169,22 +178,38 @@ class TrajectoryRecorder:
         return (slot - length + 1 + k) % self.horizon
 
     def _emit(self, envs: np.ndarray, slot: int, record: Mapping[str, Array], cols: np.ndarray) -> None:
-        rows, at = self._space.index(envs[:, None]), self._space.index(np.ascontiguousarray(cols))
-        steps = {name: host(ring[rows, at]) for name, ring in self._ring.items()}
-        index = self._space.index(envs)
+        steps, now = self._gather(envs, cols, record)
         meta = {
             "env": envs.astype(np.int32),
             "start_step": steps.pop("episode_step")[:, 0].astype(np.int32),
-            "terminal": _rows(record["done"], index).astype(np.uint8),
-            "time_out": _rows(record["time_out"], index).astype(np.uint8),
-            "terrain_type": _rows(record["terrain_type"], index).astype(np.int16),
-            "terrain_level": _rows(record["terrain_level"], index).astype(np.int16),
+            "terminal": now["done"].astype(np.uint8),
+            "time_out": now["time_out"].astype(np.uint8),
+            "terrain_type": now["terrain_type"].astype(np.int16),
+            "terrain_level": now["terrain_level"].astype(np.int16),
             "tag": np.full(len(envs), self.tag, np.int64),
         }
         qpos = steps.pop("qpos")[:, REPLAY_STRIDE - 1 :: REPLAY_STRIDE] if "qpos" in steps else None
         features = downsample(steps, self.states)
         self.sink.extend(features, meta, self.horizon, steps if self.keep_steps else None, qpos)
         self.emitted += len(envs)
+
+    def _gather(
+        self, envs: np.ndarray, cols: np.ndarray, record: Mapping[str, Array]
+    ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+        """On the host: the ring's windows of ``envs`` (ring slots ``cols``) per recorded field, in its dtype, and
+        the fields of this step the metadata reads."""
+        rows, at = self._space.index(envs[:, None]), self._space.index(np.ascontiguousarray(cols))
+        index, names = self._space.index(envs), ("done", "time_out", "terrain_type", "terrain_level")
+        if self._packed is None:
+            return {name: host(ring[rows, at]) for name, ring in self._ring.items()}, {
+                name: _rows(record[name], index) for name in names
+            }
+        windows, now = host(self._packed[rows, at]), host(record.packed[index])  # two copies for all fields
+        steps = {}
+        for name in self._ring:
+            shape, dtype, _ = (FIELDS | REPLAY_FIELDS)[name]
+            steps[name] = windows[:, :, record.columns[name]].reshape(len(envs), self.horizon, *shape).astype(dtype)
+        return steps, {name: now[:, record.columns[name].start] for name in names}
 
 
 def _rows(x: Array, index: Array) -> np.ndarray:
