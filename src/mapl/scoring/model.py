@@ -113,7 +113,8 @@ class PreferenceScorer(nn.Module):
         A lone token's attention weight is 1, so attention reduces to the value and output projections; this
         runs them directly instead of building length-1 attention (the same numbers as the encoder layer in
         eval mode). In training, the attention dropout of that weight becomes dropping a head's value slice:
-        the same distribution as ``nn.TransformerEncoderLayer``, at a fraction of the cost.
+        the same distribution as ``nn.TransformerEncoderLayer``, at a fraction of the cost. In eval mode without
+        autograd (the policy-time reward) the folded form of the same weights runs (``_FoldedScorer``).
         """
         if self.position is None and not (self.training or torch.is_grad_enabled()):
             return self._folded().scores(states)
@@ -130,6 +131,7 @@ class PreferenceScorer(nn.Module):
     def _folded(self) -> _FoldedScorer:
         """The inference form of the current weights, rebuilt whenever a weight or the normalisation changed."""
         tensors = [*self.parameters(), self.feature_mean, self.feature_std]
+        # storage and version counter: an optimizer step, an in-place copy or new storage all change it
         key = tuple((t.data_ptr(), t._version) for t in tensors)
         if self._folded_cache is None or self._folded_cache.key != key:
             self._folded_cache = _FoldedScorer(self, key)
@@ -173,9 +175,10 @@ class PreferenceScorer(nn.Module):
 class _FoldedScorer:
     """The lone-token path with no dropout, its linear maps folded together: the value and output projections
     into one matrix (nothing nonlinear lies between them), each layer norm's scale and shift into the product
-    after it, and the heads' input masks into per-head embeddings. About a third fewer products per state than
-    the unfolded path, on rows taken a block at a time so the activations stay in cache (the policy-time
-    reward scores every env on every step); the same function to float32 rounding (tests/test_scoring.py)."""
+    after it, and the heads' input masks into per-head embeddings: one product fewer per layer and no layer-norm
+    affines, on rows taken a block at a time so the activations stay in cache (the policy-time reward scores
+    every env on every step; docs/benchmarks.md, "The folded scorer"). The same function to float32 rounding
+    (tests/test_scoring.py)."""
 
     ROWS = 512  # trunk rows per block: the four (rows, ff_dim) activations fit a core's L2 at the CPU preset
 
