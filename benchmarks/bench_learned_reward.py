@@ -5,6 +5,8 @@
     python benchmarks/bench_learned_reward.py --reward-threads 1  # score on one thread, as before 2026-12-18d
     python benchmarks/bench_learned_reward.py --arrays torch      # the env's and the reward's arithmetic on torch
 
+Also prints each scorer's pass alone over the envs' states (``score_states_ms``).
+
 As in training, the step runs with torch on one thread (``Trainer``'s ``COLLECTION_THREADS``) and the learned
 reward scores on ``--reward-threads`` (a run's ``--threads``, 2 by default).
 
@@ -29,6 +31,7 @@ from mapl.rewards.lambdas import LAMBDA_PRESETS, resolve_lambdas
 from mapl.rewards.learned import LearnedReward
 from mapl.rewards.wrapper import RewardWrapper
 from mapl.scoring.model import PreferenceScorer, ScorerConfig
+from mapl.scoring.train import torch_threads
 from mapl.sim.features import STATE_DIM
 from mapl.training.trainer import COLLECTION_THREADS
 
@@ -80,10 +83,23 @@ def main() -> None:
         "reward_threads": args.reward_threads,
         "expert_step_ms": round(base * 1e3, 2),
     }
-    for name in rewards:
+    for name, reward in rewards.items():
         t = float(np.median(times[name]))
-        out[name] = {"step_ms": round(t * 1e3, 2), "added_percent": round(100 * (t - base) / base, 1)}
+        out[name] = {"step_ms": round(t * 1e3, 2), "added_percent": round(100 * (t - base) / base, 1),
+                     "score_states_ms": round(score_time(reward, args.num_envs) * 1e3, 2)}  # fmt: skip
     print(json.dumps(out))
+
+
+def score_time(reward: LearnedReward, num_envs: int, calls: int = 50) -> float:
+    """Median seconds of the scorer's pass alone over ``num_envs`` states, on the reward's threads."""
+    states = torch.randn(num_envs, STATE_DIM, generator=torch.Generator().manual_seed(1))
+    seconds = []
+    with torch.inference_mode(), torch_threads(reward.threads):
+        for _ in range(calls):
+            start = time.perf_counter()
+            reward.scorer.score_states(states)
+            seconds.append(time.perf_counter() - start)
+    return float(np.median(seconds[5:]))
 
 
 if __name__ == "__main__":
