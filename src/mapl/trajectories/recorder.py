@@ -103,6 +103,7 @@ class TrajectoryRecorder:
     tag: int = 0
     _ring: dict[str, Array] = field(default_factory=dict, init=False, repr=False)
     _packed: torch.Tensor | None = field(default=None, init=False, repr=False)  # (N, H, K) beside a DeviceRecord
+    _fields: dict[str, tuple] = field(default_factory=dict, init=False, repr=False)  # recorded: name -> FIELDS spec
     _t: int = field(default=0, init=False)
 
     def __post_init__(self) -> None:
@@ -116,27 +117,29 @@ class TrajectoryRecorder:
         first = record.get("done") if isinstance(record, dict) else record["done"]
         device = first.device if isinstance(first, torch.Tensor) else None
         self._space = ArraySpace("torch", device) if device is not None else ArraySpace("numpy")
+        fields = {}
         for name in (*SOURCE_FIELDS, "episode_step"):
-            shape, dtype, _ = FIELDS[name]
             if name not in record:
                 raise ValueError(f"state record lacks field {name!r}")
-            if np.shape(record[name]) != (self.num_envs, *shape):
+            if np.shape(record[name]) != (self.num_envs, *FIELDS[name][0]):
                 raise ValueError(
                     f"state record field {name!r} has shape {np.shape(record[name])}, "
-                    f"expected {(self.num_envs, *shape)}"
+                    f"expected {(self.num_envs, *FIELDS[name][0])}"
                 )
-            self._ring[name] = self._space.zeros((self.num_envs, self.horizon, *shape), dtype)
-        for name, (shape, dtype, _) in REPLAY_FIELDS.items():
-            if name in record and np.shape(record[name]) == (self.num_envs, *shape):
-                self._ring[name] = self._space.zeros((self.num_envs, self.horizon, *shape), dtype)
+            fields[name] = FIELDS[name]
+        for name, spec in REPLAY_FIELDS.items():
+            if name in record and np.shape(record[name]) == (self.num_envs, *spec[0]):
+                fields[name] = spec
+        self._fields = fields
         if isinstance(record, DeviceRecord):  # one packed ring: a step is one copy, a finished window one gather
-            self._ring = dict.fromkeys(self._ring)  # the names recorded; the values live in the packed ring
-            packed = record.packed
-            self._packed = packed.new_zeros((self.num_envs, self.horizon, packed.shape[1]))
+            self._packed = record.packed.new_zeros((self.num_envs, self.horizon, record.packed.shape[1]))
+        else:
+            for name, (shape, dtype, _) in fields.items():
+                self._ring[name] = self._space.zeros((self.num_envs, self.horizon, *shape), dtype)
 
     def add(self, record: Mapping[str, Array]) -> int:
         """Record one env step for all envs; returns how many trajectories finished on it."""
-        if not self._ring:
+        if not self._fields:
             self._allocate(record)
         slot = self._t % self.horizon
         if self._packed is not None:
@@ -206,8 +209,7 @@ class TrajectoryRecorder:
             }
         windows, now = host(self._packed[rows, at]), host(record.packed[index])  # two copies for all fields
         steps = {}
-        for name in self._ring:
-            shape, dtype, _ = (FIELDS | REPLAY_FIELDS)[name]
+        for name, (shape, dtype, _) in self._fields.items():
             steps[name] = windows[:, :, record.columns[name]].reshape(len(envs), self.horizon, *shape).astype(dtype)
         return steps, {name: now[:, record.columns[name].start] for name in names}
 
