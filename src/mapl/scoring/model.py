@@ -124,9 +124,13 @@ class PreferenceScorer(nn.Module):
         k, n = self.input_mask.shape[0], z.shape[0]
         views = (z.unsqueeze(0) * self.input_mask.unsqueeze(1)).reshape(k * n, -1)  # every head's view at once
         h = self._score_normalised(views, [nn.Identity()]).reshape(k, n, -1)
-        weight = torch.cat([head.weight for head in self.heads.values()])  # (K, E)
-        bias = torch.cat([head.bias for head in self.heads.values()])
+        weight, bias = self.head_matrix()
         return torch.einsum("kne,ke->nk", h, weight) + bias
+
+    def head_matrix(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """The score heads as one (K, E) weight and (K,) bias."""
+        return (torch.cat([head.weight for head in self.heads.values()]),
+                torch.cat([head.bias for head in self.heads.values()]))  # fmt: skip
 
     def _folded(self) -> _FoldedScorer:
         """The inference form of the current weights, rebuilt whenever a weight or the normalisation changed."""
@@ -203,9 +207,7 @@ class _FoldedScorer:
             out_w, out_b = layer.linear2.weight.clone(), layer.linear2.bias.clone()
             eps = (layer.norm1.eps, layer.norm2.eps)
             self.layers.append((attn_w, attn_b, ff_w, ff_b, out_w, out_b, eps, layer.activation))
-        head_w = torch.cat([head.weight for head in model.heads.values()])  # (K, E)
-        head_b = torch.cat([head.bias for head in model.heads.values()])
-        self.head_w, self.head_b = _fold_norm(model.final_norm, head_w, head_b)
+        self.head_w, self.head_b = _fold_norm(model.final_norm, *model.head_matrix())
         self.final_eps = model.final_norm.eps
 
     def scores(self, states: torch.Tensor) -> torch.Tensor:

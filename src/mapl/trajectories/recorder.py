@@ -201,8 +201,8 @@ class TrajectoryRecorder:
     ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
         """On the host: the ring's windows of ``envs`` (ring slots ``cols``) per recorded field, in its dtype, and
         the fields of this step the metadata reads."""
-        rows, at = self._space.index(envs[:, None]), self._space.index(np.ascontiguousarray(cols))
-        index, names = self._space.index(envs), ("done", "time_out", "terrain_type", "terrain_level")
+        index, at = self._space.index(envs), self._space.index(np.ascontiguousarray(cols))
+        rows, names = index[:, None], ("done", "time_out", "terrain_type", "terrain_level")
         if self._packed is None:
             return {name: host(ring[rows, at]) for name, ring in self._ring.items()}, {
                 name: _rows(record[name], index) for name in names
