@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import csv
 import json
 
@@ -229,3 +230,40 @@ def test_a_run_resumes_across_versions_that_log_other_columns(tmp_path):
     assert got["iteration"].tolist() == [0, 1, 2]
     assert np.isnan(got["falls_per_min"][:2]).all() and np.isfinite(got["falls_per_min"][2])
     assert got["newer_metric"][:2].tolist() == [1.5, 1.5] and np.isnan(got["newer_metric"][2])
+
+
+def test_activations_in_place_give_the_same_gradients_and_touch_only_elus_after_a_linear_layer():
+    from rsl_rl.modules import MLP
+
+    from mapl.training.trainer import activations_in_place
+
+    torch.manual_seed(0)
+    plain = MLP(48, 12, [128, 128, 128], activation="elu")
+    fast = copy.deepcopy(plain)
+    assert activations_in_place(fast) == 3
+    leading = torch.nn.Sequential(torch.nn.ELU(), torch.nn.Linear(4, 4))
+    assert activations_in_place(leading) == 0 and not leading[0].inplace
+    x = torch.randn(512, 48)
+    x0 = x.clone()
+    for model in (plain, fast):
+        model(x).square().sum().backward()
+    for a, b in zip(plain.parameters(), fast.parameters(), strict=True):
+        torch.testing.assert_close(a.grad, b.grad, rtol=1e-5, atol=1e-6)
+    assert torch.equal(x, x0)  # the input itself is never overwritten
+    torch.testing.assert_close(fast(x), plain(x))
+
+
+def test_the_trainer_runs_its_actor_and_critic_with_activations_in_place(tmp_path):
+    from mapl.cli import build_parser
+    from mapl.sim.locomotion import LocomotionEnv
+    from mapl.training.cli import build_run_config
+    from mapl.training.trainer import Trainer
+
+    args = build_parser().parse_args(["train", "--method", "expert", "--out", str(tmp_path / "run"), *SMALL])
+    config = build_run_config(args)
+    trainer = Trainer(args.out, config, LocomotionEnv(config.env_config(), seed=1))
+    alg = trainer.runner.alg
+    elus = [m for m in (*alg.actor.modules(), *alg.critic.modules()) if isinstance(m, torch.nn.ELU)]
+    assert elus and all(m.inplace for m in elus)
+    trainer.train(1, show_progress=False)
+    assert iterations_logged(tmp_path / "run") == [0]

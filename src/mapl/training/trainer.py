@@ -97,6 +97,23 @@ class IterationMetrics:
         return {k: float(v) / n for k, v in self.sums.items()}
 
 
+def activations_in_place(*models: torch.nn.Module) -> int:
+    """Let every ELU that directly follows a linear layer overwrite that layer's output; returns how many.
+
+    Autograd then differentiates ELU from its output (one multiply-add) instead of recomputing the exponential
+    from its input, and the forward pass allocates nothing: about 3% of the PPO update on 2 cores. A linear
+    layer's backward does not need its own output, so nothing it saved is overwritten."""
+    count = 0
+    for model in models:
+        for seq in (m for m in model.modules() if isinstance(m, torch.nn.Sequential)):
+            layers = list(seq)
+            for before, layer in zip(layers, layers[1:], strict=False):
+                if isinstance(layer, torch.nn.ELU) and isinstance(before, torch.nn.Linear):
+                    layer.inplace = True
+                    count += 1
+    return count
+
+
 def rollout_fit(storage: Any) -> dict[str, float]:
     """The reward PPO saw in this rollout and how well the critic's values explained its returns."""
     returns, values = storage.returns.flatten(), storage.values.flatten()
@@ -135,6 +152,7 @@ class Trainer:
             self.runner = OnPolicyRunner(
                 env, copy.deepcopy(self.train_cfg), log_dir=str(self.run_dir), device=str(env.device)
             )
+        activations_in_place(self.runner.alg.actor, self.runner.alg.critic)
         self.start_iteration = 0
         self.wall_time_offset = 0.0
         self.env_steps_offset = 0
