@@ -253,16 +253,20 @@ def test_activations_in_place_give_the_same_gradients_and_touch_only_elus_after_
     torch.testing.assert_close(fast(x), plain(x))
 
 
-def test_the_trainer_runs_its_actor_and_critic_with_activations_in_place(tmp_path):
+@pytest.mark.parametrize("bf16", [False, True])
+def test_the_trainer_runs_activations_in_place_and_the_bf16_update_when_asked(tmp_path, bf16):
     from mapl.cli import build_parser
     from mapl.sim.locomotion import LocomotionEnv
     from mapl.training.cli import build_run_config
     from mapl.training.trainer import Trainer
 
-    args = build_parser().parse_args(["train", "--method", "expert", "--out", str(tmp_path / "run"), *SMALL])
-    config = build_run_config(args)
-    trainer = Trainer(args.out, config, LocomotionEnv(config.env_config(), seed=1))
+    argv = ["train", "--method", "expert", "--out", str(tmp_path / "run"), *SMALL]
+    if bf16:
+        argv += ["--set", "train.algorithm.use_mixed_precision=true"]
+    config = build_run_config(build_parser().parse_args(argv))
+    trainer = Trainer(tmp_path / "run", config, LocomotionEnv(config.env_config(), seed=1))
     alg = trainer.runner.alg
+    assert alg.use_mixed_precision is bf16  # RSL-RL's own flag, reached through --set
     elus = [m for m in (*alg.actor.modules(), *alg.critic.modules()) if isinstance(m, torch.nn.ELU)]
     assert elus and all(m.inplace for m in elus)
     trainer.train(1, show_progress=False)

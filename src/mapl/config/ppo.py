@@ -29,6 +29,9 @@ _BASE: dict[str, Any] = {
         "max_grad_norm": 1.0,
         "value_loss_coef": 1.0,
         "use_clipped_value_loss": True,
+        # bfloat16 autocast over the update's forward pass and losses (RSL-RL's): 1.3x faster updates on CPUs with
+        # native bf16, the same learning on the plane (docs/benchmarks.md, target 4); every default result is fp32
+        "use_mixed_precision": False,
     },
     "actor": {
         "class_name": "MLPModel",
