@@ -271,3 +271,17 @@ def test_the_trainer_runs_activations_in_place_and_the_bf16_update_when_asked(tm
     assert elus and all(m.inplace for m in elus)
     trainer.train(1, show_progress=False)
     assert iterations_logged(tmp_path / "run") == [0]
+
+
+def test_asking_for_bf16_on_a_cpu_that_emulates_it_prints_one_note(tmp_path, capsys, monkeypatch):
+    import mapl.training.cli as train_cli
+
+    argv = ["train", "--method", "expert", "--iterations", "1", "--out", str(tmp_path / "run"), *SMALL,
+            "--set", "train.algorithm.use_mixed_precision=true"]  # fmt: skip
+    monkeypatch.setattr(train_cli, "native_bf16", lambda: False)
+    assert main(argv) == 0
+    err = capsys.readouterr().err
+    assert "train.algorithm.use_mixed_precision on a CPU without native bfloat16" in err and len(err.splitlines()) == 1
+    monkeypatch.setattr(train_cli, "native_bf16", lambda: True)
+    assert main([*argv[:6], str(tmp_path / "other"), *argv[7:]]) == 0
+    assert "bfloat16" not in capsys.readouterr().err

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -222,6 +223,9 @@ def run_train(args: argparse.Namespace) -> int:
         config = build_run_config(args)
         run_dir.mkdir(parents=True, exist_ok=True)
         rd.save_config(run_dir, config)
+    note = slow_bf16_note(config)
+    if note:
+        print(note, file=sys.stderr)
     seed_everything(config.seed)
     env_cfg = config.env_config()
     if args.threads:
@@ -249,6 +253,29 @@ def run_train(args: argparse.Namespace) -> int:
     rd.write_summary(run_dir, summary)
     print(format_summary(summary))
     return 0
+
+
+def native_bf16() -> bool | None:
+    """Whether this CPU multiplies bfloat16 natively (AVX-512 BF16 or AMX); None when torch cannot say."""
+    import torch
+
+    try:
+        return bool(torch.cpu._is_avx512_bf16_supported() or torch.cpu._is_amx_tile_supported())
+    except AttributeError:  # a torch without these probes
+        return None
+
+
+def slow_bf16_note(config: RunConfig) -> str | None:
+    """One line when a run asks for bfloat16 products on a CPU that would emulate them (slower than float32)."""
+    asked = []
+    if config.train.get("algorithm", {}).get("use_mixed_precision"):
+        asked.append("train.algorithm.use_mixed_precision")
+    if config.mapl is not None and config.mapl.scorer_train.get("precision") == "bf16":
+        asked.append("mapl.scorer_train.precision=bf16")
+    if not asked or not config.device.startswith("cpu") or native_bf16() is not False:
+        return None
+    return (f"mapl: note: {' and '.join(asked)} on a CPU without native bfloat16 (AVX-512 BF16 or AMX): "
+            "bf16 is emulated here and slower than float32")  # fmt: skip
 
 
 def _check_resumable(run_dir: Path) -> None:
