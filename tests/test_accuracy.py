@@ -6,6 +6,7 @@ import json
 
 import numpy as np
 import pytest
+import torch
 
 from mapl.cli import main
 from mapl.dev.loopback import LoopbackLLM
@@ -178,3 +179,16 @@ def test_llm_replies_are_cached_so_a_rerun_asks_nothing(tmp_path, capsys):
     assert second["requests"] == 0 and second["cache_hits"] == asked and second["rollout"]["reused"]
     assert second["results"] == first["results"] and first["teacher_kind"] == "llm"
     assert "LLM gpt-5-mini at http://127.0.0.1" in capsys.readouterr().out
+
+
+def test_expert_windows_read_a_torch_env_as_they_read_a_numpy_one():
+    from mapl.sim.locomotion import make_vec_env
+
+    sums = {}
+    for arrays in ("numpy", "torch"):
+        env = make_vec_env("plane", 4, seed=0, arrays=arrays, **{"physics.num_threads": 1})
+        batch, sums[arrays], terms = ranking.roll_out(env, lambda obs: torch.zeros(4, 12), wanted=4, horizon=10,
+                                                      states=5)  # fmt: skip
+        env.close()
+        assert len(batch) >= 4 and sums[arrays].shape[1] == len(terms)
+    np.testing.assert_allclose(sums["torch"], sums["numpy"], rtol=1e-9, atol=1e-12)

@@ -25,9 +25,15 @@ QUIET = {"physics.num_threads": 1, "noise.enabled": False, "domain_rand.push_rob
 SMALL_GRID = {"terrain_grid.num_cols": 2, "terrain_grid.border_size": 5.0}
 
 
-def test_plane_parity_with_c_mujoco_from_the_same_state():
+CUDA = pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA (a CUDA build of torch and a GPU)")
+DEVICES = ["cpu", pytest.param("cuda", marks=CUDA)]
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_plane_parity_with_c_mujoco_from_the_same_state(device):
     c = make_vec_env("plane", 8, seed=0, **QUIET)
-    w = make_vec_env("plane", 8, seed=0, **QUIET, **{"physics.backend": "warp"})
+    w = make_vec_env("plane", 8, seed=0, device=device, **QUIET, **{"physics.backend": "warp"})
+    assert w.state.device.type == device
     np.testing.assert_array_equal(c.state, host(w.state))  # same seed: same initial states and commands
     np.testing.assert_array_equal(c.commands, host(w.commands))
     c.ctrl[:] = c.default_dof_pos
@@ -77,10 +83,11 @@ def test_heightfield_worlds_stay_finite_and_a_fault_is_reset():
     assert np.isfinite(host(w.state)).all() and w.fault_count == 1
 
 
-def test_mapl_train_and_eval_on_the_warp_backend(tmp_path):
+@pytest.mark.parametrize("device", DEVICES)
+def test_mapl_train_and_eval_on_the_warp_backend(tmp_path, device):
     run = tmp_path / "warp"
-    assert main(["train", "--backend", "warp", "--num-envs", "16", "--iterations", "2", "--out", str(run),
-                 *TINY_PPO[2:]]) == 0  # fmt: skip
+    assert main(["train", "--backend", "warp", "--device", device, "--num-envs", "16", "--iterations", "2",
+                 "--out", str(run), *TINY_PPO[2:]]) == 0  # fmt: skip
     assert "backend: warp" in (run / "config.yaml").read_text()
     assert main(["eval", str(run), "--num-envs", "4", "--steps", "20", "--commands", "0.5", "--posture-envs", "0"]) == 0
     assert json.loads((run / "eval.json").read_text())["tracking"]["lin_vel_tracking"] >= 0.0

@@ -49,6 +49,7 @@ import torch
 
 from mapl.objectives.prompts import OVERALL, build_queries
 from mapl.objectives.spec import load_objectives
+from mapl.sim.arrays import host, namespace
 from mapl.store.label_store import LabelStore
 from mapl.teachers.labeler import Labeler, LabelSettings, LabelSummary
 from mapl.trajectories.buffer import TrajectoryBuffer
@@ -185,7 +186,9 @@ class ExpertWindows:
     def __call__(self, env: Any) -> None:
         last = env.reward_fn.last_terms
         # the recorder's ring and this one advance together, so the recorder's window of an env is this ring's row
-        self._ring[:, self._t % self.horizon] = np.stack([last[t] for t in self.terms], axis=1)
+        terms = [last[t] for t in self.terms]
+        xp = namespace(terms[0])  # a torch env's terms come over in one copy
+        self._ring[:, self._t % self.horizon] = host(xp.stack(terms, axis=1))
         self._t += 1
         self.recorder.add(env.state_record)
 
@@ -222,7 +225,7 @@ def noisy_policy(
     def act(obs: Any) -> torch.Tensor:
         with torch.inference_mode():
             a = base(obs)
-            return a + scale * torch.randn(a.shape, generator=gen)
+            return a + (scale * torch.randn(a.shape, generator=gen)).to(a.device)  # the CPU draws on any device
 
     return act, scale[:, 0].numpy().copy()
 

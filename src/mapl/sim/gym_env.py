@@ -42,7 +42,7 @@ class Go2Env(gym.Env):
 
             self._vec = make_vec_env(self._terrain, 1, seed=seed, **self._overrides)
         obs = self._vec.reset()
-        return obs["policy"][0].numpy().copy(), {"critic_obs": obs["critic"][0].numpy().copy()}
+        return obs["policy"][0].cpu().numpy().copy(), {"critic_obs": obs["critic"][0].cpu().numpy().copy()}
 
     def step(self, action):
         act = torch.as_tensor(np.asarray(action, dtype=np.float32).reshape(1, 12))
@@ -54,10 +54,10 @@ class Go2Env(gym.Env):
             # Gymnasium returns the terminal observation; the batched env already reset underneath, so the
             # next step() continues a fresh episode unless the caller resets first (which it should).
             final = self._vec.terminal_obs
-            observation = final["policy"][0].numpy().copy()
+            observation = final["policy"][0].cpu().numpy().copy()
         else:
-            observation = obs["policy"][0].numpy().copy()
-        info = {"critic_obs": obs["critic"][0].numpy().copy(), "state_record": record}
+            observation = obs["policy"][0].cpu().numpy().copy()
+        info = {"critic_obs": obs["critic"][0].cpu().numpy().copy(), "state_record": record}
         return observation, float(rew[0]), terminated, time_out, info
 
     def close(self) -> None:

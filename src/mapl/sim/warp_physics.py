@@ -54,13 +54,14 @@ class WarpPhysics:
             # the solver's iteration cap is reached by design (4 iterations): do not warn about that every step
             quiet = mjw.OverflowType.ITERATIONS | mjw.OverflowType.LS_ITERATIONS
             self.m.opt.warn_overflow = int(sum(mjw.OverflowType)) & ~int(quiet)
+            if self.device.is_cuda:  # the solver's loops as conditional graph nodes need CUDA 12.4+ (driver, toolkit)
+                self.m.opt.graph_conditional = bool(wp.is_conditional_graph_supported())
             self.d = mjw.make_data(model, nworld=n, nconmax=NCONMAX, njmax=NJMAX)
         names = ("qpos", "qvel", "time", "ctrl", "sensordata", "qacc_warmstart")
         self.view = {name: wp.to_torch(getattr(self.d, name)) for name in names}
         self.torch_device = self.view["qpos"].device
         self._graph = self._capture() if self.device.is_cuda else None
-        if self._graph is not None:  # made once: a Warp stream object per step would register a new event each time
-            self._torch_stream = wp.stream_from_torch(torch.cuda.current_stream(self.torch_device))
+        self._stream_pair: tuple[int, object] | None = None  # (torch stream handle, its Warp wrapper)
 
     def _substeps(self) -> None:
         for _ in range(self.decimation):
@@ -92,6 +93,9 @@ class WarpPhysics:
         and run once first; that warm-up moves the initial worlds, which no step sees (each step copies the env's
         state in first), and the warm start it leaves behind is cleared."""
         wp = self.wp
+        if not wp.is_mempool_enabled(self.device):  # MuJoCo Warp allocates scratch arrays inside the captured step
+            raise ConfigError(f"the warp backend captures a CUDA graph, which needs Warp's memory pool on "
+                              f"{self.device}: leave WARP_ENABLE_MEMPOOLS_AT_INIT unset")  # fmt: skip
         with wp.ScopedDevice(self.device):
             self._substeps()
             with wp.ScopedCapture() as capture:
@@ -103,11 +107,19 @@ class WarpPhysics:
     def _launch_graph(self) -> None:
         """The captured sub-steps, ordered after torch's work and before torch's next (Warp and torch each keep
         their own stream)."""
-        wp, torch_stream = self.wp, self._torch_stream
+        wp, torch_stream = self.wp, self._current_torch_stream()
         warp_stream = wp.get_stream(self.device)
         warp_stream.wait_stream(torch_stream)
         wp.capture_launch(self._graph)
         torch_stream.wait_stream(warp_stream)
+
+    def _current_torch_stream(self):
+        """Torch's current stream on this device as a Warp stream, wrapped again only when the caller switched
+        streams (a Warp wrapper per step would register a new event each time)."""
+        stream = torch.cuda.current_stream(self.torch_device)
+        if self._stream_pair is None or self._stream_pair[0] != stream.cuda_stream:
+            self._stream_pair = (stream.cuda_stream, self.wp.stream_from_torch(stream))
+        return self._stream_pair[1]
 
     def close(self) -> None:
         self._graph = None
