@@ -27,7 +27,10 @@ def test_torch_arithmetic_gives_the_numpy_envs_numbers(terrain):
     start = torch.randint(0, 75, (16,), generator=gen)  # RSL-RL's init_at_random_ep_len writes these
     a.episode_length_buf, b.episode_length_buf = start, start.clone()
     resets = 0
-    for _ in range(200):  # random actions: falls, resets, curriculum moves, command resamples, pushes
+    for i in range(200):  # random actions: falls, resets, curriculum moves, command resamples, pushes, faults
+        if i in (50, 120):
+            for env in (a, b):
+                env.inject_fault([3, 7])
         actions = torch.randn(16, 12, generator=gen) * 0.5
         obs_a, rew_a, done_a, extras_a = a.step(actions)
         obs_b, rew_b, done_b, extras_b = b.step(actions)
@@ -39,8 +42,10 @@ def test_torch_arithmetic_gives_the_numpy_envs_numbers(terrain):
         record = a.state_record  # a fall: an episode that ended but not by its time limit
         np.testing.assert_array_equal(a.metrics["fell"], (record["done"] == 1) & (record["time_out"] == 0))
         np.testing.assert_array_equal(a.metrics["fell"], host(b.metrics["fell"]))
+        np.testing.assert_array_equal(a.step_faults, b.step_faults)
         resets += int(done_a.sum())
     assert resets >= 32  # time-outs at least
+    assert a.fault_count == b.fault_count == 4
     np.testing.assert_array_equal(a.commands, host(b.commands))  # numpy's draws stay aligned past the noise
     np.testing.assert_array_equal(a.terrain_levels, b.terrain_levels)
     # the observation noise is drawn on the torch side: other draws, the same bounds

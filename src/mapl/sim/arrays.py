@@ -56,6 +56,15 @@ def fill_rows(x: Array, index: Array, value: float | bool) -> None:
         x[index] = value
 
 
+def fill_masked(x: Array, mask: Array, value: float | bool) -> None:
+    """``x[mask] = value`` for a boolean ``mask``. On torch it is ``masked_fill_``: a mask index-put first asks
+    the device which rows are set, a wait for everything queued before it."""
+    if isinstance(x, torch.Tensor):
+        x.masked_fill_(mask, value)
+    else:
+        x[mask] = value
+
+
 def skip_uniform_draws(rng: np.random.Generator, count: int) -> None:
     """Move ``rng`` past ``count`` uniform doubles without drawing them, keeping the half-used 32-bit word that
     small-range ``integers`` leave behind (PCG64's ``advance`` alone would drop it)."""

@@ -9,10 +9,13 @@ reused (the same objects every step, as on the numpy env).
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
+from typing import Any
 
 import numpy as np
 import torch
 
+from mapl.sim.arrays import host
 from mapl.sim.state_record import FIELDS, REPLAY_FIELDS, empty_record
 
 
@@ -34,6 +37,7 @@ class DeviceRecord:
         self.shapes = {name: shape for name, (shape, _, _) in fields.items()}
         self.mirror = empty_record(num_envs)
         self.fresh = True
+        self.host_flags: dict[str, np.ndarray] = {}  # this step's flags the env already copied to the host
 
     def __getitem__(self, name: str) -> torch.Tensor:
         return self.views[name]
@@ -41,9 +45,11 @@ class DeviceRecord:
     def __contains__(self, name: object) -> bool:
         return name in self.views
 
-    def written(self) -> None:
-        """The env wrote a new step: the next ``host()`` copies it."""
+    def written(self, **host_flags: np.ndarray) -> None:
+        """The env wrote a new step: the next ``host()`` copies it; ``host_flags`` (done, time_out) are host
+        copies of its flags, which readers take instead of copying the flags again."""
         self.fresh = False
+        self.host_flags = host_flags
 
     def host(self) -> dict[str, np.ndarray]:
         if not self.fresh:
@@ -52,3 +58,11 @@ class DeviceRecord:
                 self.mirror[name][...] = packed[:, cols].reshape(self.mirror[name].shape)
             self.fresh = True
         return self.mirror
+
+
+def host_flag(record: Mapping[str, Any], name: str) -> np.ndarray:
+    """A step's boolean field as a host array: the env's copy on a device record, else the record's own."""
+    flags = getattr(record, "host_flags", None)
+    if flags and name in flags:
+        return flags[name]
+    return host(record[name]).astype(bool)

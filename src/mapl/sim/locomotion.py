@@ -33,7 +33,7 @@ from tensordict import TensorDict
 from mapl.errors import ConfigError
 from mapl.rewards.expert import ExpertReward, tracking_ang_vel, tracking_lin_vel
 from mapl.sim import state_record as sr
-from mapl.sim.arrays import ARRAY_KINDS, Array, ArraySpace, fill_rows, host, norm, skip_uniform_draws
+from mapl.sim.arrays import ARRAY_KINDS, Array, ArraySpace, fill_masked, fill_rows, host, norm, skip_uniform_draws
 from mapl.sim.config import DEFAULT_JOINT_ANGLES, EnvConfig, make_env_config
 from mapl.sim.device_record import DeviceRecord
 from mapl.sim.physics import ST_QPOS, ST_QVEL, ST_TIME, make_physics
@@ -128,7 +128,9 @@ class LocomotionEnv(VecEnv):
         self._obs_buffer = self.arr.zeros((self.num_envs, self.num_obs))
         self._gravity = self.arr.asarray(np.broadcast_to([0.0, 0.0, -1.0], (self.num_envs, 3)))
         self._forward = self.arr.asarray(np.broadcast_to([1.0, 0.0, 0.0], (self.num_envs, 3)))
-        self._qpos0 = self.arr.asarray(base_model.qpos0)
+        placeholder = base_model.qpos0.copy()  # a faulted env's state until its reset in the same step
+        placeholder[2] = cfg.physics.init_base_height
+        self._qpos_placeholder = self.arr.asarray(placeholder)
         self._scan_points = self.arr.asarray(self.scan_points)  # on the device once, not at every step
 
     def _allocate(self, n: int) -> None:
@@ -261,15 +263,16 @@ class LocomotionEnv(VecEnv):
         time_outs = (self.episode_step >= self.max_episode_length) | faults
         terminated &= ~faults
         dones = terminated | time_outs
+        self._flags_to_host(dones, time_outs, faults)
 
         self._write_state_record(dones, time_outs)
         rewards = self._compute_rewards()
         self.metrics["fell"] = terminated & ~time_outs
-        rewards[faults] = 0.0
+        fill_masked(rewards, faults, 0.0)
         self.step_faults = self.host_faults
 
         extras: dict[str, Any] = {"log": {}}
-        done_ids = np.flatnonzero(host(dones))
+        done_ids = np.flatnonzero(self.host_dones)
         if done_ids.size:
             self.terminal_obs = self._compute_observations(done_ids, noise=False)
             extras["log"] = self._episode_log(done_ids)
@@ -307,14 +310,26 @@ class LocomotionEnv(VecEnv):
         bounded = xp.amax(xp.abs(xp.nan_to_num(state[:, ST_QVEL], nan=math.inf)), axis=1) < MAX_FINITE_QVEL
         clock_ok = xp.abs(state[:, ST_TIME] - expected_time) < 1e-6
         faults = ~(finite & bounded & clock_ok)
-        self.host_faults = host(faults)
-        if self.host_faults.any():
-            # Give faulted envs a harmless placeholder state; they are reset in this step.
-            state[faults, ST_QPOS] = self._qpos0
-            state[faults, 1 + 2] = self.cfg.physics.init_base_height
+        # Give faulted envs a harmless placeholder state; they are reset in this step. On a device the rows are
+        # written by mask, without asking the host which ones (the step reads its flags once, _flags_to_host).
+        if self.arr.is_torch:
+            qpos = state[:, ST_QPOS]
+            qpos.copy_(torch.where(faults[:, None], self._qpos_placeholder, qpos))
+            state[:, ST_QVEL].masked_fill_(faults[:, None], 0.0)
+            self.sensor.masked_fill_(faults[:, None], 0.0)
+        elif faults.any():
+            state[faults, ST_QPOS] = self._qpos_placeholder
             state[faults, ST_QVEL] = 0.0
             self.sensor[faults] = 0.0
         return faults
+
+    def _flags_to_host(self, dones: Array, time_outs: Array, faults: Array) -> None:
+        """The step's done, time-out and fault flags as host arrays: one copy from a device, where each read
+        waits for all the work queued before it."""
+        if self.arr.is_torch:
+            self.host_dones, self.host_time_outs, self.host_faults = host(torch.stack([dones, time_outs, faults]))
+        else:
+            self.host_dones, self.host_time_outs, self.host_faults = dones, time_outs, faults
 
     def _refresh_state(self) -> None:
         """Derive the base frame quantities and contacts from the state and sensors."""
@@ -390,7 +405,7 @@ class LocomotionEnv(VecEnv):
         rec["episode_step"][:] = self.episode_step
         rec["qpos"][:] = self.state[:, ST_QPOS]
         if self.arr.is_torch:
-            self.record.written()
+            self.record.written(done=self.host_dones, time_out=self.host_time_outs)
 
     # ------------------------------------------------------------------------------------------ resets
     def _reset_envs(self, ids: np.ndarray, curriculum: bool) -> None:

@@ -16,7 +16,7 @@ import numpy as np
 import torch
 
 from mapl.sim.arrays import Array, ArraySpace, host
-from mapl.sim.device_record import DeviceRecord
+from mapl.sim.device_record import DeviceRecord, host_flag
 from mapl.sim.features import SOURCE_FIELDS, downsample
 from mapl.sim.state_record import FIELDS, REPLAY_FIELDS
 
@@ -150,7 +150,7 @@ class TrajectoryRecorder:
         self._t += 1
         self._count += 1
         self._episode += 1
-        done = host(record["done"]).astype(bool)
+        done = host_flag(record, "done")
         full = self._count >= self.horizon
         emit = full
         if self.terminal_windows:
@@ -160,7 +160,7 @@ class TrajectoryRecorder:
             self._emit(np.flatnonzero(emit), slot, record, self._window(np.flatnonzero(emit), slot))
         if self.short_falls:
             short = done & (self._episode < self.horizon) & (self._episode >= self.states) & ~emit
-            short &= ~host(record["time_out"]).astype(bool)
+            short &= ~host_flag(record, "time_out")
             if short.any():
                 envs = np.flatnonzero(short)
                 self._emit(envs, slot, record, self._padded_window(envs, slot))
