@@ -62,7 +62,6 @@ class DeviceRecord:
 
 def host_flag(record: Mapping[str, Any], name: str) -> np.ndarray:
     """A step's boolean field as a host array: the env's copy on a device record, else the record's own."""
-    flags = getattr(record, "host_flags", None)
-    if flags and name in flags:
-        return flags[name]
+    if isinstance(record, DeviceRecord) and name in record.host_flags:
+        return record.host_flags[name]
     return host(record[name]).astype(bool)
