@@ -4,6 +4,7 @@
     python benchmarks/bench_learned_reward.py --inputs prompt   # each head reads its prompt's features (default)
     python benchmarks/bench_learned_reward.py --reward-threads 1  # score on one thread, as before 2026-12-18d
     python benchmarks/bench_learned_reward.py --arrays torch      # the env's and the reward's arithmetic on torch
+    python benchmarks/bench_learned_reward.py --precisions fp32,bf16  # mapl.reward_precision, both interleaved
 
 Also prints each scorer's pass alone over the envs' states (``score_states_ms``).
 
@@ -52,6 +53,7 @@ def main() -> None:
     parser.add_argument("--inputs", choices=("all", "prompt"), default="all", help="mapl.scorer_inputs")
     parser.add_argument("--reward-threads", type=int, default=2, help="torch threads while scoring")
     parser.add_argument("--arrays", choices=("numpy", "torch"), default="numpy", help="the env's array space")
+    parser.add_argument("--precisions", default="fp32", help="comma-separated mapl.reward_precision values")
     args = parser.parse_args()
     torch.set_num_threads(COLLECTION_THREADS)
     env = RewardWrapper(mapl.make_vec_env("plane", args.num_envs, seed=0, arrays=args.arrays))
@@ -60,13 +62,15 @@ def main() -> None:
     inputs = None
     if args.inputs == "prompt":
         inputs = head_inputs(queries_of(MaplConfig()))
+    precisions = args.precisions.split(",")
     for name, arch in sizes.items():
         scorer = PreferenceScorer(ScorerConfig(input_dim=STATE_DIM, head_inputs=inputs, **arch))
         scorer.normalise_heads(torch.randn(4096, STATE_DIM))
         lam = resolve_lambdas(scorer.objectives, LAMBDA_PRESETS["plane"])
-        rewards[name] = LearnedReward(
-            scorer, lam, args.num_envs, interval=10, threads=args.reward_threads, space=env.arr
-        )
+        for precision in precisions:
+            key = name if precisions == ["fp32"] else f"{name}, {precision}"
+            rewards[key] = LearnedReward(scorer, lam, args.num_envs, interval=10, threads=args.reward_threads,
+                                         space=env.arr, precision=precision)  # fmt: skip
     step_time(env, 10)
     times: dict[str, list[float]] = {"expert": [], **{k: [] for k in rewards}}
     for _ in range(args.repeats):
@@ -91,13 +95,14 @@ def main() -> None:
 
 
 def score_time(reward: LearnedReward, num_envs: int, calls: int = 50) -> float:
-    """Median seconds of the scorer's pass alone over ``num_envs`` states, on the reward's threads."""
+    """Median seconds of the scorer's pass alone (with the head normalisation) over ``num_envs`` states, on the
+    reward's threads and in its precision."""
     states = torch.randn(num_envs, STATE_DIM, generator=torch.Generator().manual_seed(1))
     seconds = []
     with torch.inference_mode(), torch_threads(reward.threads):
         for _ in range(calls):
             start = time.perf_counter()
-            reward.scorer.score_states(states)
+            reward.heads(states)
             seconds.append(time.perf_counter() - start)
     return float(np.median(seconds[5:]))
 

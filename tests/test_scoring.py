@@ -255,6 +255,28 @@ def test_potential_difference_telescopes_and_is_zero_across_resets():
     np.testing.assert_allclose(r, score_mode.last_sigma)  # the ablation: sigma(s_t) itself
 
 
+def test_bf16_rewards_follow_the_float32_ones_within_the_rounding_and_stay_float():
+    rng = np.random.default_rng(3)
+    model = PreferenceScorer(ScorerConfig(**SMALL)).eval()
+    model.normalise_heads(torch.randn(512, STATE_DIM))
+    lambdas = np.array([1.5, 1.0, 0.1], np.float32)
+    rewards = {p: LearnedReward(model, lambdas, num_envs=64, interval=3, precision=p) for p in ("fp32", "bf16")}
+    got = {p: [] for p in rewards}
+    for t in range(1, 9):
+        record = fake_record(64, np.full(64, t), rng)
+        for p, reward in rewards.items():
+            got[p].append(reward(FakeEnv({k: v.copy() for k, v in record.items()})))
+    full, half = np.array(got["fp32"][1:]), np.array(got["bf16"][1:])
+    assert half.dtype == full.dtype and rewards["bf16"].last_heads.dtype == np.float32
+    error = half - full
+    assert 0.0 < np.abs(error).max() and error.std() < 0.1 * full.std(), (error.std(), full.std())
+    assert abs(error.mean()) < 0.02 * full.std()
+    with pytest.raises(ConfigError, match="precision"):
+        LearnedReward(model, lambdas, num_envs=2, interval=3, precision="fp16")
+    with pytest.raises(ConfigError, match="reward_precision"):
+        mapl_config_from_dict({"reward_precision": "half"})
+
+
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
 def test_the_learned_reward_on_a_gpu_gives_the_cpu_rewards_and_leaves_the_loop_scorer_on_the_cpu():
     rng = np.random.default_rng(2)

@@ -52,6 +52,10 @@ class MaplConfig:
     reward_scale: float = 1.0
     reward_offset: float = 0.0  # a constant added to every step's reward (before reward_scale)
     normalise_heads: bool = True  # z-score each head over the buffer; False: the scorer's raw scores
+    # "bf16": the policy-time scorer's products in bfloat16 (torch autocast), its passes about 1.4x faster at the
+    # CPU preset on CPUs with native bf16; each step's reward then moves by 4-5% of the rewards' spread
+    # (docs/benchmarks.md). Not the default: every result in docs/results was trained with float32 rewards
+    reward_precision: str = "fp32"
     swap_blend: int = 0  # PPO iterations over which sigma moves from the old scorer to the new one (0: a jump)
     # None, or a quantile q in [0, 1): sigma is measured from its q-quantile over the buffer and clipped at 0, so
     # that staying up earns more than a fall (rewards/learned.py, LearnedReward.set_floor)
@@ -88,6 +92,8 @@ class MaplConfig:
             raise ConfigError(f"value_baseline must be 'auto', 'none' or 'potential', got {self.value_baseline!r}")
         if self.reward_mode not in ("potential", "score"):
             raise ConfigError(f"mapl.reward_mode must be 'potential' or 'score', got {self.reward_mode!r}")
+        if self.reward_precision not in ("fp32", "bf16"):
+            raise ConfigError(f"mapl.reward_precision must be fp32 or bf16, got {self.reward_precision!r}")
         if self.privileged_critic is None:
             self.privileged_critic = self.reward_mode == "potential"
         if not isinstance(self.privileged_critic, bool):

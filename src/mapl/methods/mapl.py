@@ -288,7 +288,8 @@ class MaplLoop:
                                         cfg.reward_scale, cfg.terminal_potential, boundary, gamma,
                                         cfg.normalise_heads, cfg.reward_offset,
                                         threads=self.trainer.update_threads, device=self.env.device,
-                                        space=getattr(self.env, "arr", None))  # fmt: skip
+                                        space=getattr(self.env, "arr", None),
+                                        precision=cfg.reward_precision)  # fmt: skip
             self.env.reward = self.reward
             if self.cfg.privileged_critic:
                 self.env.critic_inputs = self.reward.critic_inputs

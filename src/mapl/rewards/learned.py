@@ -60,13 +60,17 @@ class LearnedReward:
         threads: int = 0,
         device: str | torch.device = "cpu",
         space: ArraySpace | None = None,
+        precision: str = "fp32",
     ):
         if mode not in ("potential", "score"):
             raise ConfigError(f"learned reward mode must be 'potential' or 'score', got {mode!r}")
         if terminal_potential not in ("state", "zero"):
             raise ConfigError(f"terminal potential must be 'state' or 'zero', got {terminal_potential!r}")
+        if precision not in ("fp32", "bf16"):
+            raise ConfigError(f"learned reward precision must be fp32 or bf16, got {precision!r}")
         self.terminal_potential = terminal_potential
         self.device = torch.device(device)
+        self.bf16 = precision == "bf16"  # the scorer's products in bfloat16; scores, sigma and rewards stay float
         self.scorer = self._placed(scorer)
         self.lambdas = torch.as_tensor(lambdas, dtype=torch.float32, device=self.device)
         self.mode = mode
@@ -111,7 +115,8 @@ class LearnedReward:
 
     def heads(self, states: torch.Tensor, scorer: PreferenceScorer | None = None) -> torch.Tensor:
         """Per-head scores (N, K) of ``scorer`` (the installed one by default), z-scored unless raw heads."""
-        return head_scores(scorer or self.scorer, states, self.normalise)
+        with torch.autocast(self.device.type, torch.bfloat16, enabled=self.bf16):
+            return head_scores(scorer or self.scorer, states, self.normalise).float()
 
     def set_floor(self, states: np.ndarray, quantile: float | None) -> None:
         """Measure sigma from its ``quantile`` over reference states (N, D), e.g. the buffer's, clipped at 0.

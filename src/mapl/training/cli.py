@@ -272,6 +272,8 @@ def slow_bf16_note(config: RunConfig) -> str | None:
         asked.append("train.algorithm.use_mixed_precision")
     if config.mapl is not None and config.mapl.scorer_train.get("precision") == "bf16":
         asked.append("mapl.scorer_train.precision=bf16")
+    if config.mapl is not None and config.mapl.reward_precision == "bf16":
+        asked.append("mapl.reward_precision=bf16")
     if not asked or not config.device.startswith("cpu") or native_bf16() is not False:
         return None
     return (f"mapl: note: {' and '.join(asked)} on a CPU without native bfloat16 (AVX-512 BF16 or AMX): "
