@@ -285,3 +285,9 @@ def test_asking_for_bf16_on_a_cpu_that_emulates_it_prints_one_note(tmp_path, cap
     monkeypatch.setattr(train_cli, "native_bf16", lambda: True)
     assert main([*argv[:6], str(tmp_path / "other"), *argv[7:]]) == 0
     assert "bfloat16" not in capsys.readouterr().err
+    from mapl.cli import build_parser
+
+    monkeypatch.setattr(train_cli, "native_bf16", lambda: False)
+    mapl_argv = ["train", "--method", "mapl", "--out", str(tmp_path / "m"), "--set", "mapl.reward_precision=bf16"]
+    note = train_cli.slow_bf16_note(train_cli.build_run_config(build_parser().parse_args(mapl_argv)))
+    assert note is not None and "mapl.reward_precision=bf16" in note
