@@ -29,7 +29,7 @@ import torch
 from mapl.errors import ConfigError
 from mapl.rewards.potential import PotentialDifference
 from mapl.scoring.model import PreferenceScorer
-from mapl.scoring.train import torch_threads
+from mapl.scoring.train import PRECISIONS, torch_threads
 from mapl.sim.arrays import Array, ArraySpace, cast, namespace
 from mapl.sim.features import STATE_DIM, LiveStateFeatures
 
@@ -66,8 +66,8 @@ class LearnedReward:
             raise ConfigError(f"learned reward mode must be 'potential' or 'score', got {mode!r}")
         if terminal_potential not in ("state", "zero"):
             raise ConfigError(f"terminal potential must be 'state' or 'zero', got {terminal_potential!r}")
-        if precision not in ("fp32", "bf16"):
-            raise ConfigError(f"learned reward precision must be fp32 or bf16, got {precision!r}")
+        if precision not in PRECISIONS:
+            raise ConfigError(f"learned reward precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
         self.terminal_potential = terminal_potential
         self.device = torch.device(device)
         self.bf16 = precision == "bf16"  # the scorer's products in bfloat16; scores, sigma and rewards stay float
@@ -115,7 +115,9 @@ class LearnedReward:
 
     def heads(self, states: torch.Tensor, scorer: PreferenceScorer | None = None) -> torch.Tensor:
         """Per-head scores (N, K) of ``scorer`` (the installed one by default), z-scored unless raw heads."""
-        with torch.autocast(self.device.type, torch.bfloat16, enabled=self.bf16):
+        if not self.bf16:
+            return head_scores(scorer or self.scorer, states, self.normalise)
+        with torch.autocast(self.device.type, torch.bfloat16):
             return head_scores(scorer or self.scorer, states, self.normalise).float()
 
     def set_floor(self, states: np.ndarray, quantile: float | None) -> None:
