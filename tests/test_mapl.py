@@ -14,6 +14,7 @@ import pytest
 import torch
 
 from mapl.cli import main
+from mapl.rewards.learned import LearnedReward
 from mapl.sim.features import STATE_DIM
 from mapl.store.label_store import LabelStore
 
@@ -201,6 +202,25 @@ def test_fine_tune_rounds_go_on_from_the_last_scorer_for_their_own_epochs_also_a
     last = torch.load(run / "checkpoints" / "scorer.pt", weights_only=True)["state_dict"]
     assert torch.equal(first["feature_mean"], last["feature_mean"])  # the scale round 0 was trained on
     assert not torch.equal(first["embed.weight"], last["embed.weight"])
+
+
+def test_with_a_round_lag_ppo_goes_on_with_the_last_scorer_until_the_lag_is_over(tmp_path, monkeypatch):
+    swaps = []
+    swap = LearnedReward.swap_scorer
+    monkeypatch.setattr(LearnedReward, "swap_scorer", lambda self, *a: swaps.append(1) or swap(self, *a))
+    run = tmp_path / "lag"
+    flags = [*TINY, "--set", "mapl.scorer_update=finetune", "--set", "mapl.finetune_epochs=1",
+             "--set", "mapl.round_lag=1"]  # fmt: skip
+    assert main(["train", "--iterations", "5", "--out", str(run), *flags]) == 0
+    rounds = [json.loads(line) for line in (run / "rounds.jsonl").read_text().splitlines()]
+    # rounds after 2 and 4 iterations, each installed one iteration later (the last when the run ends)
+    assert [(r["iteration"], r["installed_after"]) for r in rounds] == [(-1, 0), (1, 3), (3, 5)]
+    assert len(swaps) == 2 and all(r["fine_tuned"] and "in_background" in r for r in rounds[1:])
+    assert json.loads((run / "mapl_state.json").read_text())["round_done"]
+    assert main(["train", "--resume", "--iterations", "2", "--out", str(run), "--no-progress"]) == 0
+    rounds = [json.loads(line) for line in (run / "rounds.jsonl").read_text().splitlines()]
+    assert [(r["iteration"], r["installed_after"]) for r in rounds][3:] == [(5, 7)]
+    assert logged_iterations(run) == list(range(7))
 
 
 def test_early_rounds_run_before_the_regular_schedule_and_resume_on_it(tmp_path):

@@ -385,6 +385,9 @@ def test_raw_heads_and_an_offset_change_the_score_reward_by_their_constants():
     np.testing.assert_allclose(shifted(FakeEnv(record)), (z - 1.0) * 0.5, rtol=1e-5, atol=1e-6)
     with pytest.raises(ConfigError, match="swap_blend"):
         mapl_config_from_dict({"swap_blend": -1})
+    for lag in (-1, 1.5, "2", True):
+        with pytest.raises(ConfigError, match="round_lag"):
+            mapl_config_from_dict({"round_lag": lag})
     with pytest.raises(ConfigError, match="early_updates"):
         mapl_config_from_dict({"early_updates": [10, 0]})
     with pytest.raises(ConfigError, match="early_updates"):

@@ -48,6 +48,10 @@ class MaplConfig:
     match_neighbours: int = 10
     scorer_update: str = "retrain"  # or "finetune": each round after the first goes on from the last scorer
     finetune_epochs: int = 20  # epochs of a fine-tune round (the first round, from scratch: scorer_train.epochs)
+    # PPO iterations a round's scorer fit (after the first round) runs in a background process, at the lowest CPU
+    # priority, while PPO goes on with the last scorer; 0: the fit runs in place and PPO waits for it
+    # (methods/round_fit.py; docs/benchmarks.md measures the wall clock it saves)
+    round_lag: int = 0
     reward_mode: str = "potential"  # the paper's r_t = sigma(s_t) - sigma(s_{t-1}); "score": r_t = sigma(s_t)
     reward_scale: float = 1.0
     reward_offset: float = 0.0  # a constant added to every step's reward (before reward_scale)
@@ -118,6 +122,8 @@ class MaplConfig:
                 raise ConfigError("mapl.fall_quantile needs reward_mode potential and terminal_potential zero")
         if int(self.fall_quantile_from) < 0:
             raise ConfigError(f"mapl.fall_quantile_from must be >= 0 iterations, got {self.fall_quantile_from!r}")
+        if not isinstance(self.round_lag, int) or isinstance(self.round_lag, bool) or self.round_lag < 0:
+            raise ConfigError(f"mapl.round_lag must be a whole number of PPO iterations >= 0, got {self.round_lag!r}")
         if int(self.swap_blend) < 0:
             raise ConfigError(f"mapl.swap_blend must be >= 0 iterations, got {self.swap_blend!r}")
         if any(int(n) < 1 for n in self.early_updates):

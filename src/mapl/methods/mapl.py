@@ -20,7 +20,7 @@ from __future__ import annotations
 import copy
 import json
 import time
-from dataclasses import asdict, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -31,13 +31,14 @@ from mapl.config.methods import MaplConfig
 from mapl.config.run import RunConfig
 from mapl.errors import ConfigError, MaplError
 from mapl.methods.registry import initial_policy_steps
+from mapl.methods.round_fit import BackgroundFits, FitJob, fit
 from mapl.objectives.prompts import OVERALL, Query, build_queries
 from mapl.objectives.spec import load_objectives
 from mapl.rewards.lambdas import aggregation_weights
-from mapl.rewards.learned import LearnedReward, critic_width, head_scores
+from mapl.rewards.learned import LearnedReward, critic_width
 from mapl.run_folder import RunFolder, write_atomic
 from mapl.scoring.model import PreferenceScorer, ScorerConfig
-from mapl.scoring.train import PairData, ScorerTrainConfig, train_scorer
+from mapl.scoring.train import PairData, ScorerTrainConfig
 from mapl.sim.arrays import Array, cast, host
 from mapl.sim.features import STATE_DIM, feature_columns, stack_features
 from mapl.store.label_store import LabelStore
@@ -49,6 +50,17 @@ BUFFER_FILE = RunFolder.TRAJECTORIES
 STORE_FILE = RunFolder.STORE
 SCORER_FILE = f"{RunFolder.CHECKPOINTS}/{RunFolder.SCORER}"
 STATE_FILE = RunFolder.MAPL_STATE
+
+
+@dataclass
+class PendingRound:
+    """A round labelled and fitting in the background, to be finished after ``install_at`` PPO iterations."""
+
+    round: int
+    iteration: int
+    pairs: int
+    summary: Any
+    install_at: int
 
 
 class MaplLoop:
@@ -90,6 +102,10 @@ class MaplLoop:
         env.step_hooks.append(self._on_step)
         trainer.iteration_hooks.append(self._log_reward_stats)
         self._round_writer = None
+        self._fits = BackgroundFits()
+        if cfg.round_lag:
+            self._fits.start()
+        self._pending: PendingRound | None = None
 
     # ------------------------------------------------------------------------------------- lifecycle
     def start(self) -> None:
@@ -136,10 +152,16 @@ class MaplLoop:
         with trainer.progress_bar(end, show_progress):
             self._round_if_due()  # a run stopped between a block's last iteration and its round
             while trainer.next_iteration < end:
-                block = min(self._next_round_after(trainer.next_iteration), end) - trainer.next_iteration
-                metrics = trainer.train(block) or metrics  # PPO on the installed reward
+                stop = min(self._next_round_after(trainer.next_iteration), end)
+                if self._pending is not None:
+                    stop = min(stop, self._pending.install_at)
+                metrics = trainer.train(stop - trainer.next_iteration) or metrics  # PPO on the installed reward
+                if self._pending is not None and trainer.next_iteration >= self._pending.install_at:
+                    self._finish_pending()
+                    self._install_reward()
                 if trainer.next_iteration < end:  # a round after the last iteration waits for a resume to use it
                     self._round_if_due()
+            self._finish_pending()  # a fit still in the background: saved, so that a resume starts from it
         return metrics
 
     def _next_round_after(self, done: int) -> int:
@@ -152,13 +174,25 @@ class MaplLoop:
         """After the T_P-th iteration of a block, or an early round's: sample, label, fit and install a new scorer
         (once)."""
         done = self.trainer.next_iteration
-        if done and self._next_round_after(done - 1) == done and done - 1 > self.state["last_update_iteration"]:
-            self.run_round(iteration=done - 1)
+        if not (done and self._next_round_after(done - 1) == done):
+            return
+        if self._pending is not None:  # one fit at a time: the last one is installed before the next round
+            self._finish_pending()
             self._install_reward()
+        if done - 1 > self.state["last_update_iteration"]:
+            if self.cfg.round_lag:
+                self.run_round(iteration=done - 1, install_at=done + self.cfg.round_lag)
+            else:
+                self.run_round(iteration=done - 1)
+                self._install_reward()
 
     # ------------------------------------------------------------------------------------- one round
-    def run_round(self, iteration: int = -1, initial: bool = False, redo: bool = False) -> dict[str, Any]:
-        """Sample (or, when redoing, reload) pairs, label them, train the scorer and save everything."""
+    def run_round(self, iteration: int = -1, initial: bool = False, redo: bool = False,
+                  install_at: int | None = None) -> dict[str, Any]:  # fmt: skip
+        """Sample (or, when redoing, reload) pairs, label them, train the scorer and save everything.
+
+        ``install_at``: fit in the background process and finish the round when PPO has done that many iterations
+        (``_finish_pending``); the return is then empty."""
         if redo:
             rnd = self.state["round"]
             pair_ids, _, _ = self.store.pairs(round=rnd)
@@ -174,11 +208,32 @@ class MaplLoop:
                           "last_update_iteration": self.state["last_update_iteration"]}  # fmt: skip
             self._save_state()
         summary = self.labeler.label(pair_ids)
-        data = self._training_pairs()
-        result = self._train(data)
+        job = self._fit_job(self._training_pairs())
+        if install_at is not None:
+            self._fits.submit(job)
+            self._pending = PendingRound(rnd, iteration, len(pair_ids), summary, install_at)
+            return {}
+        scorer, result = fit(job, progress=self.progress)
+        return self._finish_round(rnd, iteration, len(pair_ids), summary, scorer, result)
+
+    def _finish_pending(self) -> None:
+        """Wait for the background fit (if any) and finish its round; the caller installs the scorer."""
+        pending, self._pending = self._pending, None
+        if pending is None:
+            return
+        waited = time.perf_counter()
+        scorer, result = self._fits.take()
+        result["wait_seconds"] = time.perf_counter() - waited
+        self._finish_round(pending.round, pending.iteration, pending.pairs, pending.summary, scorer, result)
+
+    def _finish_round(self, rnd: int, iteration: int, pairs: int, summary, scorer: PreferenceScorer,
+                      result: dict[str, Any]) -> dict[str, Any]:  # fmt: skip
+        self._keep_scorer(scorer)
         self.state.update(round_done=True, last_update_iteration=iteration)
         self._save_state()
-        self.last_round = {"round": rnd, "pairs": int(len(pair_ids)), "labels": summary.as_dict(), **result}
+        installed = self.trainer.next_iteration
+        self.last_round = {"round": rnd, "pairs": int(pairs), "labels": summary.as_dict(), **result,
+                           "installed_after": installed}  # fmt: skip
         self._log_round(iteration, summary)
         with RunFolder(self.run_dir).rounds.open("a") as fh:
             fh.write(json.dumps({"iteration": iteration, **self.last_round}) + "\n")
@@ -203,7 +258,8 @@ class MaplLoop:
         self.buffer.next_id = max(self.buffer.next_id, int(stored.max()) + 1 if len(stored) else 0)
         self.buffer.save(self.run_dir / BUFFER_FILE)
         print(f"initial round: {len(pair_ids)} labelled pairs from {path}")
-        result = self._train(self._training_pairs())
+        scorer, result = fit(self._fit_job(self._training_pairs()), progress=self.progress)
+        self._keep_scorer(scorer)
         self.state.update(round_done=True)
         self._save_state()
         self.last_round = {"round": 0, "pairs": int(len(pair_ids)), "imported_from": str(path), **result}
@@ -235,27 +291,26 @@ class MaplLoop:
         targets = (data.soft if soft else data.label)[keep]
         return PairData(np.stack([a, b], axis=1), targets.astype(np.float32))
 
-    def _train(self, data: PairData) -> dict[str, Any]:
+    def _fit_job(self, data: PairData) -> FitJob:
         if len(data) < 2:
             raise MaplError("fewer than 2 labelled pairs: the teacher failed on every batch (see the label summary)")
         warm = self.scorer is not None and self.cfg.scorer_update == "finetune"
         if warm:
-            scorer = copy.deepcopy(self.scorer)
+            start = copy.deepcopy(self.scorer)
         else:
             scorer_cfg = {"input_dim": STATE_DIM, "objectives": self.label_names, "head_inputs": self.head_inputs,
                           **self.cfg.scorer}  # fmt: skip
-            scorer = PreferenceScorer(ScorerConfig(**scorer_cfg))
+            start = PreferenceScorer(ScorerConfig(**scorer_cfg))
         train_cfg = ScorerTrainConfig(**{"seed": int(self.state["round"]), **self.cfg.scorer_train})
         if warm:
             train_cfg = replace(train_cfg, epochs=int(self.cfg.finetune_epochs))
-        started = time.perf_counter()
-        result = train_scorer(scorer, data, train_cfg, progress=self.progress, warm=warm)
-        train_seconds = time.perf_counter() - started
         # the head scale is set on the states the policy visits; an imported round has only its pairs' states
         states = stack_features(self.buffer.all().features) if len(self.buffer) else data.states
-        reference = torch.as_tensor(states.reshape(-1, STATE_DIM))
-        scorer.normalise_heads(reference)
-        swap = self._swap_change(self.scorer, scorer, reference) if self.scorer is not None else {}
+        threads = int(train_cfg.threads) or torch.get_num_threads()
+        return FitJob(start, self.scorer, data, states.reshape(-1, STATE_DIM), train_cfg, warm, self.lambdas,
+                      self.cfg.normalise_heads, threads)  # fmt: skip
+
+    def _keep_scorer(self, scorer: PreferenceScorer) -> None:
         self.scorer = scorer
         path = self.run_dir / SCORER_FILE
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -263,19 +318,6 @@ class MaplLoop:
         torch.save({"config": asdict(scorer.cfg), "state_dict": scorer.state_dict(), "round": self.state["round"]},
                    tmp)  # fmt: skip
         tmp.replace(path)
-        return {"val_accuracy": result["val_accuracy"], "final_loss": result["train_loss"][-1],
-                "num_train": result["num_train"], "num_val": result["num_val"], "train_seconds": train_seconds,
-                "epochs": train_cfg.epochs, "fine_tuned": warm, **swap}  # fmt: skip
-
-    def _swap_change(self, old: PreferenceScorer, new: PreferenceScorer, states: torch.Tensor) -> dict[str, float]:
-        """How much sigma moves when ``new`` replaces ``old``, on the buffer's states: the correlation of the two
-        and the RMS change in units of the old sigma's spread (the reward jump a critic must absorb)."""
-        lambdas = torch.as_tensor(self.lambdas)
-        with torch.inference_mode():
-            before, after = ((head_scores(s, states, self.cfg.normalise_heads) @ lambdas).numpy() for s in (old, new))
-        spread = float(before.std()) or 1.0
-        corr = float(np.corrcoef(before, after)[0, 1]) if before.std() > 0 and after.std() > 0 else float("nan")
-        return {"swap_sigma_corr": corr, "swap_sigma_change": float(np.sqrt(np.mean((after - before) ** 2))) / spread}
 
     def _install_reward(self) -> None:
         if self.reward is None:
@@ -364,6 +406,7 @@ class MaplLoop:
         self._steps = 0
 
     def close(self) -> None:
+        self._fits.close()
         if self._round_writer is not None:
             self._round_writer.close()
         self.store.close()
