@@ -7,6 +7,8 @@
    the env's expert reward is still computed and logged).
 3. The buffer already holds the newest policy's trajectories (the recorder runs in every env step), so sample
    new pairs from it, label only those, retrain (or fine-tune) the scorer, swap it into the reward; back to 2.
+   With ``mapl.round_lag`` N the fit runs in a background process (``round_fit.py``) and the swap comes after N
+   more PPO iterations on the last scorer.
 
 A "round" is one scorer update. Its steps are ordered so that a kill at any point resumes cleanly: the
 buffer is saved, then the round's trajectories and pairs go to the label store and the round is marked
