@@ -14,9 +14,11 @@ import pytest
 import torch
 
 from mapl.cli import main
+from mapl.methods.mapl import MaplLoop
 from mapl.rewards.learned import LearnedReward
 from mapl.sim.features import STATE_DIM
 from mapl.store.label_store import LabelStore
+from mapl.trajectories.buffer import TrajectoryBuffer
 
 from .tiny_runs import TINY_PPO
 
@@ -202,6 +204,18 @@ def test_fine_tune_rounds_go_on_from_the_last_scorer_for_their_own_epochs_also_a
     last = torch.load(run / "checkpoints" / "scorer.pt", weights_only=True)["state_dict"]
     assert torch.equal(first["feature_mean"], last["feature_mean"])  # the scale round 0 was trained on
     assert not torch.equal(first["embed.weight"], last["embed.weight"])
+
+
+def test_a_run_that_stops_saves_the_buffer_it_ends_with_so_a_resumed_round_samples_the_newest(tmp_path, monkeypatch):
+    ended = {}
+    close = MaplLoop.close
+    monkeypatch.setattr(MaplLoop, "close", lambda self: ended.update(next_id=self.buffer.next_id) or close(self))
+    run = tmp_path / "stops"
+    assert main(["train", "--iterations", "2", "--out", str(run), *TINY]) == 0  # its round after 2 waits
+    saved = TrajectoryBuffer.load(run / "trajectories.npz")
+    assert saved.next_id == ended["next_id"]  # not the buffer of round 0's start
+    with LabelStore.open(run / "labels.sqlite") as store:
+        assert saved.next_id > int(store.trajectory_ids().max()) + 1
 
 
 def test_with_a_round_lag_ppo_goes_on_with_the_last_scorer_until_the_lag_is_over(tmp_path, monkeypatch):

@@ -19,9 +19,11 @@ from the store's pairs, so no pair is labelled twice and no reply is asked for a
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import json
 import time
+from collections.abc import Iterator
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -151,7 +153,7 @@ class MaplLoop:
         trainer = self.trainer
         end = trainer.next_iteration + iterations
         metrics: dict[str, float] = {}
-        with trainer.progress_bar(end, show_progress):
+        with trainer.progress_bar(end, show_progress), self._buffer_saved_on_exit():
             self._round_if_due()  # a run stopped between a block's last iteration and its round
             while trainer.next_iteration < end:
                 stop = min(self._next_round_after(trainer.next_iteration), end)
@@ -165,6 +167,16 @@ class MaplLoop:
                     self._round_if_due()
             self._finish_pending()  # a fit still in the background: saved, so that a resume starts from it
         return metrics
+
+    @contextlib.contextmanager
+    def _buffer_saved_on_exit(self) -> Iterator[None]:
+        """Save the buffer however training stops: a resumed run's next round samples the newest policy's
+        trajectories, not the ones of the last round's start (which, resumed every T_P iterations, left every
+        round a T_P-old buffer: the plane's tracking stalled at 0.62 against 0.95; docs/benchmarks.md)."""
+        try:
+            yield
+        finally:
+            self.buffer.save(self.run_dir / BUFFER_FILE)
 
     def _next_round_after(self, done: int) -> int:
         """The smallest iteration count above ``done`` after which a round is due."""
