@@ -14,6 +14,7 @@ import pytest
 import torch
 
 from mapl.cli import main
+from mapl.methods import mapl as mapl_loop
 from mapl.methods.mapl import MaplLoop
 from mapl.rewards.learned import LearnedReward
 from mapl.sim.features import STATE_DIM
@@ -207,15 +208,18 @@ def test_fine_tune_rounds_go_on_from_the_last_scorer_for_their_own_epochs_also_a
 
 
 def test_a_run_that_stops_saves_the_buffer_it_ends_with_so_a_resumed_round_samples_the_newest(tmp_path, monkeypatch):
-    ended = {}
-    close = MaplLoop.close
+    ended, saves = {}, []
+    close, save = MaplLoop.close, TrajectoryBuffer.save
     monkeypatch.setattr(MaplLoop, "close", lambda self: ended.update(next_id=self.buffer.next_id) or close(self))
+    monkeypatch.setattr(TrajectoryBuffer, "save", lambda self, path: saves.append(self.next_id) or save(self, path))
+    monkeypatch.setattr(mapl_loop, "BUFFER_SAVE_EVERY", 2)
     run = tmp_path / "stops"
-    assert main(["train", "--iterations", "2", "--out", str(run), *TINY]) == 0  # its round after 2 waits
+    assert main(["train", "--iterations", "3", "--out", str(run), *TINY]) == 0  # its round after 2 waits
     saved = TrajectoryBuffer.load(run / "trajectories.npz")
     assert saved.next_id == ended["next_id"]  # not the buffer of round 0's start
     with LabelStore.open(run / "labels.sqlite") as store:
         assert saved.next_id > int(store.trajectory_ids().max()) + 1
+    assert len(saves) == 4 and saves == sorted(saves)  # round 0's start, after 2 iterations, round 1's start, on exit
 
 
 def test_with_a_round_lag_ppo_goes_on_with_the_last_scorer_until_the_lag_is_over(tmp_path, monkeypatch):

@@ -54,6 +54,7 @@ BUFFER_FILE = RunFolder.TRAJECTORIES
 STORE_FILE = RunFolder.STORE
 SCORER_FILE = f"{RunFolder.CHECKPOINTS}/{RunFolder.SCORER}"
 STATE_FILE = RunFolder.MAPL_STATE
+BUFFER_SAVE_EVERY = 10  # PPO iterations
 
 
 @dataclass
@@ -105,6 +106,7 @@ class MaplLoop:
         self._steps = 0
         env.step_hooks.append(self._on_step)
         trainer.iteration_hooks.append(self._log_reward_stats)
+        trainer.iteration_hooks.append(self._save_buffer_now_and_then)
         self._round_writer = None
         self._fits = BackgroundFits()
         if cfg.round_lag:
@@ -176,6 +178,12 @@ class MaplLoop:
         try:
             yield
         finally:
+            self.buffer.save(self.run_dir / BUFFER_FILE)
+
+    def _save_buffer_now_and_then(self, iteration: int) -> None:
+        """Every few iterations too (10-40 ms): a run killed outright (SIGKILL, a cluster's SIGTERM) then resumes
+        a buffer at most that old."""
+        if (iteration + 1) % BUFFER_SAVE_EVERY == 0:
             self.buffer.save(self.run_dir / BUFFER_FILE)
 
     def _next_round_after(self, done: int) -> int:
