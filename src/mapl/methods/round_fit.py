@@ -4,7 +4,7 @@ With ``mapl.round_lag`` N > 0 a round's fit runs in a spawned worker at the lowe
 with the last scorer for N more iterations: on two cores a PPO iteration leaves about a third of the CPU idle
 (docs/benchmarks.md), and the fit, one thread of small products, fills it. The worker gets plain weights and
 arrays, never the run's objects, and gives back weights, so the fit is the same function of its inputs in either
-place (tests/test_mapl.py compares them).
+place (tests/test_round_fit.py compares the bits).
 """
 
 from __future__ import annotations
