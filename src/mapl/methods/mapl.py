@@ -167,7 +167,9 @@ class MaplLoop:
                     self._install_reward()
                 if trainer.next_iteration < end:  # a round after the last iteration waits for a resume to use it
                     self._round_if_due()
-            self._finish_pending()  # a fit still in the background: saved, so that a resume starts from it
+            if self._pending is not None:  # a fit still in the background: saved and installed, for what comes next
+                self._finish_pending()
+                self._install_reward()
         return metrics
 
     @contextlib.contextmanager
