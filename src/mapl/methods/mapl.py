@@ -35,7 +35,7 @@ from mapl.config.methods import MaplConfig
 from mapl.config.run import RunConfig
 from mapl.errors import ConfigError, MaplError
 from mapl.methods.registry import initial_policy_steps
-from mapl.methods.round_fit import BackgroundFits, FitJob, fit
+from mapl.methods.round_fit import BackgroundFits, FitJob, fit, scorer_from
 from mapl.objectives.prompts import OVERALL, Query, build_queries
 from mapl.objectives.spec import load_objectives
 from mapl.rewards.lambdas import aggregation_weights
@@ -163,13 +163,10 @@ class MaplLoop:
                     stop = min(stop, self._pending.install_at)
                 metrics = trainer.train(stop - trainer.next_iteration) or metrics  # PPO on the installed reward
                 if self._pending is not None and trainer.next_iteration >= self._pending.install_at:
-                    self._finish_pending()
-                    self._install_reward()
+                    self._install_pending()
                 if trainer.next_iteration < end:  # a round after the last iteration waits for a resume to use it
                     self._round_if_due()
-            if self._pending is not None:  # a fit still in the background: saved and installed, for what comes next
-                self._finish_pending()
-                self._install_reward()
+            self._install_pending()  # a fit still in the background: saved and installed, for what comes next
         return metrics
 
     @contextlib.contextmanager
@@ -200,9 +197,7 @@ class MaplLoop:
         done = self.trainer.next_iteration
         if not (done and self._next_round_after(done - 1) == done):
             return
-        if self._pending is not None:  # one fit at a time: the last one is installed before the next round
-            self._finish_pending()
-            self._install_reward()
+        self._install_pending()  # one fit at a time: the last one is installed before the next round
         if done - 1 > self.state["last_update_iteration"]:
             if self.cfg.round_lag:
                 self.run_round(iteration=done - 1, install_at=done + self.cfg.round_lag)
@@ -216,7 +211,7 @@ class MaplLoop:
         """Sample (or, when redoing, reload) pairs, label them, train the scorer and save everything.
 
         ``install_at``: fit in the background process and finish the round when PPO has done that many iterations
-        (``_finish_pending``); the return is then empty."""
+        (``_install_pending``); the return is then empty."""
         if redo:
             rnd = self.state["round"]
             pair_ids, _, _ = self.store.pairs(round=rnd)
@@ -240,8 +235,8 @@ class MaplLoop:
         scorer, result = fit(job, progress=self.progress)
         return self._finish_round(rnd, iteration, len(pair_ids), summary, scorer, result)
 
-    def _finish_pending(self) -> None:
-        """Wait for the background fit (if any) and finish its round; the caller installs the scorer."""
+    def _install_pending(self) -> None:
+        """Take the background fit (if any), finish its round and install its scorer."""
         pending, self._pending = self._pending, None
         if pending is None:
             return
@@ -249,6 +244,7 @@ class MaplLoop:
         scorer, result = self._fits.take()
         result["wait_seconds"] = time.perf_counter() - waited
         self._finish_round(pending.round, pending.iteration, pending.pairs, pending.summary, scorer, result)
+        self._install_reward()
 
     def _finish_round(self, rnd: int, iteration: int, pairs: int, summary, scorer: PreferenceScorer,
                       result: dict[str, Any]) -> dict[str, Any]:  # fmt: skip
@@ -463,8 +459,6 @@ def load_scorer(path: Path) -> PreferenceScorer:
     """A saved scorer (weights only: ``torch.load(weights_only=True)``)."""
     try:
         data = torch.load(path, map_location="cpu", weights_only=True)
-        scorer = PreferenceScorer(ScorerConfig(**data["config"]))
-        scorer.load_state_dict(data["state_dict"])
+        return scorer_from((data["config"], data["state_dict"]))
     except (RuntimeError, KeyError, TypeError, ValueError) as exc:
         raise MaplError(f"{path} is not a loadable mapl scorer: {exc}") from None
-    return scorer.eval()
