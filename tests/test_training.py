@@ -291,3 +291,58 @@ def test_asking_for_bf16_on_a_cpu_that_emulates_it_prints_one_note(tmp_path, cap
     mapl_argv = ["train", "--method", "mapl", "--out", str(tmp_path / "m"), "--set", "mapl.reward_precision=bf16"]
     note = train_cli.slow_bf16_note(train_cli.build_run_config(build_parser().parse_args(mapl_argv)))
     assert note is not None and "mapl.reward_precision=bf16" in note
+
+
+def _filled_storage(num_envs=6, steps=5):
+    from rsl_rl.storage.rollout_storage import RolloutStorage
+    from tensordict import TensorDict
+
+    gen = torch.Generator().manual_seed(3)
+    obs = TensorDict({"policy": torch.zeros(num_envs, 4), "critic": torch.zeros(num_envs, 7)}, batch_size=[num_envs])
+    storage = RolloutStorage("rl", num_envs, steps, obs, [2])
+    for _ in range(steps):
+        step = RolloutStorage.Transition()
+        step.observations = obs.apply(lambda t: torch.randn(t.shape, generator=gen))
+        step.actions, step.rewards = torch.randn(num_envs, 2, generator=gen), torch.randn(num_envs, generator=gen)
+        step.dones = torch.zeros(num_envs)
+        step.values = torch.randn(num_envs, 1, generator=gen)
+        step.actions_log_prob = torch.randn(num_envs, generator=gen)
+        step.distribution_params = (torch.randn(num_envs, 2, generator=gen), torch.rand(num_envs, 2, generator=gen))
+        storage.add_transition(step)
+    storage.returns.normal_(generator=gen)
+    storage.advantages.normal_(generator=gen)
+    return storage
+
+
+def test_mini_batches_gathered_once_are_rsl_rls_batches_bit_for_bit():
+    from mapl.training.minibatches import gathered_once
+
+    storage = _filled_storage()
+    torch.manual_seed(11)
+    theirs = list(storage.mini_batch_generator(num_mini_batches=4, num_epochs=3))
+    torch.manual_seed(11)
+    ours = list(gathered_once(storage, num_mini_batches=4, num_epochs=3))
+    assert len(ours) == len(theirs) == 12
+    fields = ("actions", "values", "advantages", "returns", "old_actions_log_prob")
+    for mine, rsl in zip(ours, theirs, strict=True):
+        assert set(mine.observations.keys()) == {"policy", "critic"}
+        for key in ("policy", "critic"):
+            assert torch.equal(mine.observations[key], rsl.observations[key])
+        for name in fields:
+            assert torch.equal(getattr(mine, name), getattr(rsl, name)), name
+        for a, b in zip(mine.old_distribution_params, rsl.old_distribution_params, strict=True):
+            assert torch.equal(a, b)
+    with pytest.raises(ValueError, match="num_mini_batches"):
+        next(gathered_once(storage, num_mini_batches=31))
+
+
+def test_the_trainer_gathers_mini_batches_once_per_update(tmp_path):
+    from mapl.cli import build_parser
+    from mapl.sim.locomotion import LocomotionEnv
+    from mapl.training.cli import build_run_config
+    from mapl.training.minibatches import gathered_once
+    from mapl.training.trainer import Trainer
+
+    config = build_run_config(build_parser().parse_args(["train", "--method", "expert", *SMALL]))
+    trainer = Trainer(tmp_path / "run", config, LocomotionEnv(config.env_config(), seed=1))
+    assert trainer.runner.alg.storage.mini_batch_generator.__func__ is gathered_once

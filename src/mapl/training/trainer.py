@@ -31,6 +31,7 @@ from mapl.sim.arrays import as_float
 from mapl.sim.locomotion import LocomotionEnv
 from mapl.training import run_dir as rd
 from mapl.training.checkpoints import load_into_runner, save_checkpoint
+from mapl.training.minibatches import gather_once
 
 # Policy inference during collection is a few small matmuls (identical results on 1 or 2 threads); a second
 # torch thread would only compete with MuJoCo's rollout threads for the two cores.
@@ -153,6 +154,7 @@ class Trainer:
                 env, copy.deepcopy(self.train_cfg), log_dir=str(self.run_dir), device=str(env.device)
             )
         activations_in_place(self.runner.alg.actor, self.runner.alg.critic)
+        gather_once(self.runner.alg)
         self.start_iteration = 0
         self.wall_time_offset = 0.0
         self.env_steps_offset = 0
