@@ -12,6 +12,10 @@ memory of the process.
 
 from __future__ import annotations
 
+# isort: off
+import mapl.sim  # noqa: F401  (first: the passive OpenMP wait `mapl` runs with is read when torch loads)
+
+# isort: on
 import argparse
 import json
 import resource
@@ -20,7 +24,6 @@ import time
 import numpy as np
 import torch
 
-import mapl
 from mapl.sim.arrays import host
 from mapl.sim.locomotion import ROLLOUT_CLOCK
 from mapl.sim.physics import ST_TIME

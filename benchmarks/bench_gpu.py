@@ -25,6 +25,10 @@ The device, its name, the versions of mujoco, mujoco-warp, warp and torch go int
 
 from __future__ import annotations
 
+# isort: off
+import mapl.sim  # noqa: F401  (first: the passive OpenMP wait `mapl` runs with is read when torch loads)
+
+# isort: on
 import argparse
 import csv
 import json

@@ -18,6 +18,10 @@ repeats, median reported.
 
 from __future__ import annotations
 
+# isort: off
+import mapl.sim  # noqa: F401  (first: the passive OpenMP wait `mapl` runs with is read when torch loads)
+
+# isort: on
 import argparse
 import json
 import time
@@ -25,7 +29,6 @@ import time
 import numpy as np
 import torch
 
-import mapl
 from mapl.config.methods import MaplConfig
 from mapl.methods.mapl import head_inputs, queries_of
 from mapl.rewards.lambdas import LAMBDA_PRESETS, resolve_lambdas

@@ -10,6 +10,10 @@ float32 rewards' spread, their correlation and the mean error (a bias would shif
 
 from __future__ import annotations
 
+# isort: off
+import mapl.sim  # noqa: F401  (first: the passive OpenMP wait `mapl` runs with is read when torch loads)
+
+# isort: on
 import argparse
 import copy
 import json
@@ -18,7 +22,6 @@ from pathlib import Path
 import numpy as np
 import torch
 
-import mapl
 from mapl.config.methods import MaplConfig
 from mapl.methods.mapl import head_inputs, load_scorer, queries_of
 from mapl.rewards.lambdas import LAMBDA_PRESETS, resolve_lambdas

@@ -5,12 +5,18 @@
 
 Both models get the same weights (per-head prompt inputs, as MAPL's default) and are timed in one process,
 interleaved, on 1 and 2 torch threads, at the CPU preset's width and the paper's. Prints the 25th percentile and
-the median in ms per call, and the largest difference between the two trees' scores.
+the median in ms per call, and the largest difference between the two trees' scores. ``--precision bf16`` runs
+both under bf16 autocast, as ``mapl.reward_precision=bf16`` does.
 """
 
 from __future__ import annotations
 
+# isort: off
+import mapl.sim  # noqa: F401  (first: the passive OpenMP wait `mapl` runs with is read when torch loads)
+
+# isort: on
 import argparse
+import contextlib
 import importlib.util
 import json
 import sys
@@ -19,7 +25,6 @@ import time
 import numpy as np
 import torch
 
-import mapl  # noqa: F401  (the OpenMP wait policy, before torch runs anything)
 from mapl.config.methods import MaplConfig
 from mapl.methods.mapl import head_inputs, queries_of
 from mapl.scoring.model import PreferenceScorer, ScorerConfig
@@ -49,10 +54,12 @@ def main() -> None:
     parser.add_argument("--against", required=True, help="another tree's src/mapl/scoring/model.py")
     parser.add_argument("--num-envs", type=int, default=1024)
     parser.add_argument("--repeats", type=int, default=15)
+    parser.add_argument("--precision", choices=("fp32", "bf16"), default="fp32")
     args = parser.parse_args()
+    bf16 = args.precision == "bf16"
     other = load_model_module(args.against)
     states = torch.randn(args.num_envs, STATE_DIM, generator=torch.Generator().manual_seed(1))
-    out = {"num_envs": args.num_envs}
+    out = {"num_envs": args.num_envs, "precision": args.precision}
     for label, arch in WIDTHS.items():
         cfg = {"input_dim": STATE_DIM, "head_inputs": head_inputs(queries_of(MaplConfig())), **arch}
         this_model = PreferenceScorer(ScorerConfig(**cfg)).eval()
@@ -61,7 +68,8 @@ def main() -> None:
         for threads in (1, 2):
             torch.set_num_threads(threads)
             times = {"against": [], "this tree": []}
-            with torch.inference_mode():
+            autocast = torch.autocast("cpu", torch.bfloat16) if bf16 else contextlib.nullcontext()
+            with torch.inference_mode(), autocast:
                 diff = float((other_model.score_states(states) - this_model.score_states(states)).abs().max())
                 for _ in range(args.repeats):
                     times["against"].append(call_ms(other_model, states, 5))

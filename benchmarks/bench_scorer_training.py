@@ -12,6 +12,10 @@ Pairs are synthetic (random state features with a known preference rule); the co
 
 from __future__ import annotations
 
+# isort: off
+import mapl.sim  # noqa: F401  (first: the passive OpenMP wait `mapl` runs with is read when torch loads)
+
+# isort: on
 import argparse
 import json
 import multiprocessing

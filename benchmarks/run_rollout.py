@@ -7,6 +7,10 @@ a run without a scorer, such as the expert's).
 
 from __future__ import annotations
 
+# isort: off
+import mapl.sim  # noqa: F401  (first: the passive OpenMP wait `mapl` runs with is read when torch loads)
+
+# isort: on
 import argparse
 from collections.abc import Callable
 from pathlib import Path

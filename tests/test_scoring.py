@@ -188,6 +188,27 @@ def test_the_folded_inference_path_scores_what_the_layers_compute_and_follows_ev
     assert torch.allclose(trained, model.score_states(states), rtol=1e-5, atol=1e-5)
 
 
+@pytest.mark.parametrize("bf16", [False, True])
+def test_the_folded_scores_do_not_depend_on_the_block_size_nor_on_casting_the_weights_once(monkeypatch, bf16):
+    from mapl.scoring.model import _FoldedScorer
+
+    torch.manual_seed(0)
+    model = PreferenceScorer(ScorerConfig(objectives=["a", "b"], head_inputs=[[0, 1, 19], [13, 2]], **SMALL)).eval()
+    states = torch.randn(700, STATE_DIM)
+    cast = _FoldedScorer._weights
+
+    def scores(rows_per_thread: int, cast_once: bool = True) -> torch.Tensor:
+        monkeypatch.setattr(_FoldedScorer, "ROWS_PER_THREAD", rows_per_thread)
+        if not cast_once:  # the float32 weights, for autocast to cast at every product as it used to
+            monkeypatch.setattr(_FoldedScorer, "_weights", lambda self, dtype: cast(self, None))
+        with torch.inference_mode(), torch.autocast("cpu", torch.bfloat16, enabled=bf16):
+            return model.score_states(states).float()
+
+    whole = scores(100_000)  # one block
+    assert torch.equal(scores(7), whole)  # blocks of a few rows, the last one short
+    assert torch.equal(scores(7, cast_once=False), whole)
+
+
 def test_training_dropout_has_the_transformer_encoders_distribution():
     torch.manual_seed(0)
     model = PreferenceScorer(ScorerConfig(**{**SMALL, "dropout": 0.3})).train()

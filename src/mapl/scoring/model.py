@@ -180,17 +180,21 @@ class _FoldedScorer:
     """The lone-token path with no dropout, its linear maps folded together: the value and output projections
     into one matrix (nothing nonlinear lies between them), each layer norm's scale and shift into the product
     after it, and the heads' input masks into per-head embeddings: one product fewer per layer and no layer-norm
-    affines, on rows taken a block at a time so the activations stay in cache (the policy-time reward scores
-    every env on every step; docs/benchmarks.md, "The folded scorer"). The same function to float32 rounding
-    (tests/test_scoring.py)."""
+    affines, on rows taken a few thousand at a time (the policy-time reward scores every env on every step;
+    docs/benchmarks.md, "The folded scorer"). The same function to float32 rounding (tests/test_scoring.py)."""
 
-    ROWS = 512  # trunk rows per block: the four (rows, ff_dim) activations fit a core's L2 at the CPU preset
+    # Trunk rows per block and torch thread for a 256-wide hidden layer in float32; fewer for a wider layer, twice
+    # as many under bf16 autocast. Under mapl's passive OpenMP wait every parallel op wakes the other threads, so
+    # fewer, larger ops win, up to where a thread's share of the activations leaves its cache: the CPU preset's
+    # learned reward at 1024 envs on two threads took 18 ms a step in 512-row blocks, 10 in these
+    # (docs/benchmarks.md, "Scoring in larger blocks").
+    ROWS_PER_THREAD = 1536
 
     @torch.no_grad()
     def __init__(self, model: PreferenceScorer, key: tuple) -> None:
         self.key = key
         self.mean, self.std = model.feature_mean.clone(), model.feature_std.clone()
-        self.width = model.cfg.embed_dim
+        self.width, self.hidden = model.cfg.embed_dim, model.cfg.ff_dim
         mask = model.input_mask
         self.views = 1 if mask is None else mask.shape[0]
         w, b = model.embed.weight, model.embed.bias
@@ -209,23 +213,45 @@ class _FoldedScorer:
             self.layers.append((attn_w, attn_b, ff_w, ff_b, out_w, out_b, eps, layer.activation))
         self.head_w, self.head_b = _fold_norm(model.final_norm, *model.head_matrix())
         self.final_eps = model.final_norm.eps
+        self._casts: dict[torch.dtype, tuple] = {}
+
+    def _weights(self, dtype: torch.dtype | None) -> tuple:
+        """(embedding, layers, head) weights as autocast to ``dtype`` casts them at every product: cast once (the
+        same bits), not once per block and call; float32 (``None``) as folded."""
+        if dtype is None:
+            return (self.embed_w, self.embed_b), self.layers, (self.head_w, self.head_b)
+        if dtype not in self._casts:
+
+            def cast(*ts: torch.Tensor) -> tuple[torch.Tensor, ...]:
+                return tuple(t.to(dtype) for t in ts)
+
+            layers = [(*cast(*layer[:6]), *layer[6:]) for layer in self.layers]
+            # the head's bias is added outside a product, where autocast leaves it float32
+            head_w = self.head_w if self.views == 1 else self.head_w.to(dtype)
+            self._casts[dtype] = cast(self.embed_w, self.embed_b), layers, (head_w, self.head_b)
+        return self._casts[dtype]
 
     def scores(self, states: torch.Tensor) -> torch.Tensor:
         """Raw per-state scores (N, K) of states (N, D); on a GPU in one block (its launches, not its cache, limit)."""
-        step = max(1, states.shape[0] if states.is_cuda else self.ROWS // self.views)
-        return torch.cat([self._block(states[i : i + step]) for i in range(0, states.shape[0], step)])
+        device = states.device.type
+        low = torch.get_autocast_dtype(device) if torch.is_autocast_enabled(device) else None
+        rows = self.ROWS_PER_THREAD * torch.get_num_threads() * 256 // self.hidden * (1 if low is None else 2)
+        step = max(1, states.shape[0] if states.is_cuda else rows // self.views)
+        weights = self._weights(low)
+        return torch.cat([self._block(states[i : i + step], *weights) for i in range(0, states.shape[0], step)])
 
-    def _block(self, states: torch.Tensor) -> torch.Tensor:
+    def _block(self, states: torch.Tensor, embed: tuple, layers: list, head: tuple) -> torch.Tensor:
         f = nn.functional
         n, e = states.shape[0], (self.width,)
-        x = f.linear((states - self.mean) / self.std, self.embed_w, self.embed_b).reshape(n * self.views, -1)
-        for attn_w, attn_b, ff_w, ff_b, out_w, out_b, eps, activation in self.layers:
+        (embed_w, embed_b), (head_w, head_b) = embed, head
+        x = f.linear((states - self.mean) / self.std, embed_w, embed_b).reshape(n * self.views, -1)
+        for attn_w, attn_b, ff_w, ff_b, out_w, out_b, eps, activation in layers:
             x = x + f.linear(f.layer_norm(x, e, eps=eps[0]), attn_w, attn_b)
             x = x + f.linear(activation(f.linear(f.layer_norm(x, e, eps=eps[1]), ff_w, ff_b)), out_w, out_b)
         h = f.layer_norm(x, e, eps=self.final_eps)
         if self.views == 1:
-            return f.linear(h, self.head_w, self.head_b)
-        return torch.einsum("nke,ke->nk", h.reshape(n, self.views, -1), self.head_w) + self.head_b
+            return f.linear(h, head_w, head_b)
+        return torch.einsum("nke,ke->nk", h.reshape(n, self.views, -1), head_w) + head_b
 
 
 def _fold_norm(norm: nn.LayerNorm, weight: torch.Tensor, bias: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
