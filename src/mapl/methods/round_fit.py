@@ -1,10 +1,10 @@
 """One scorer round's fit (train, set the heads' scale, measure the swap), in place or in a background process.
 
 With ``mapl.round_lag`` N > 0 a round's fit runs in a spawned worker at the lowest CPU priority while PPO goes on
-with the last scorer for N more iterations: on two cores a PPO iteration leaves about a third of the CPU idle
-(docs/benchmarks.md), and the fit, one thread of small products, fills it. The worker gets plain weights and
-arrays, never the run's objects, and gives back weights, so the fit is the same function of its inputs in either
-place (tests/test_round_fit.py compares the bits).
+with the last scorer for N more iterations, in whatever CPU PPO leaves idle (on two cores that was about a third
+until the learned reward got cheaper, and is now too little for a fit in 10 iterations: docs/benchmarks.md). The
+worker gets plain weights and arrays, never the run's objects, and gives back weights, so the fit is the same
+function of its inputs in either place (tests/test_round_fit.py compares the bits).
 """
 
 from __future__ import annotations
