@@ -8,17 +8,21 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
+from concurrent.futures import Future
 
 import pytest
 import torch
 
 from mapl.cli import main
+from mapl.errors import MaplError
 from mapl.methods import mapl as mapl_loop
 from mapl.methods.mapl import MaplLoop
 from mapl.rewards.learned import LearnedReward
 from mapl.sim.features import STATE_DIM
 from mapl.store.label_store import LabelStore
+from mapl.teachers.labeler import Labeler
 from mapl.trajectories.buffer import TrajectoryBuffer
 
 from .tiny_runs import TINY_PPO
@@ -239,6 +243,61 @@ def test_with_a_round_lag_ppo_goes_on_with_the_last_scorer_until_the_lag_is_over
     rounds = [json.loads(line) for line in (run / "rounds.jsonl").read_text().splitlines()]
     assert [(r["iteration"], r["installed_after"]) for r in rounds][3:] == [(5, 7)]
     assert logged_iterations(run) == list(range(7))
+
+
+def _metrics_but_the_clock(run) -> list[dict]:
+    with (run / "metrics.csv").open() as fh:
+        return [{k: v for k, v in row.items() if k != "wall_time_s"} for row in csv.DictReader(fh)]
+
+
+def test_with_a_round_lag_the_labels_come_from_a_thread_and_the_run_is_the_one_labelling_in_place_gives(
+    tmp_path, monkeypatch
+):
+    threads = []
+    label = Labeler.label
+
+    def slow(self, ids):  # in the thread, PPO has gone on before the labels come (its draws, the buffer)
+        threads.append(threading.current_thread().name)
+        time.sleep(0.0 if threading.current_thread() is threading.main_thread() else 1.0)
+        return label(self, ids)
+
+    monkeypatch.setattr(Labeler, "label", slow)
+    flags = [*TINY, "--set", "mapl.round_lag=1"]  # retrained rounds: each new scorer draws its weights
+    threaded, in_place = tmp_path / "threaded", tmp_path / "in-place"
+    assert main(["train", "--iterations", "5", "--out", str(threaded), *flags]) == 0
+    assert threads == ["MainThread", "mapl-round-1-labels", "mapl-round-2-labels"]
+
+    def now(work, name):  # the same work, done at once in the calling thread
+        future = Future()
+        future.set_result(work())
+        return future
+
+    monkeypatch.setattr(mapl_loop, "in_background", now)
+    assert main(["train", "--iterations", "5", "--out", str(in_place), *flags]) == 0
+    assert threads[3:] == ["MainThread"] * 3
+    assert _metrics_but_the_clock(threaded) == _metrics_but_the_clock(in_place)
+    for a, b in zip(*(torch.load(r / "checkpoints" / "scorer.pt", weights_only=True)["state_dict"].values()
+                      for r in (threaded, in_place)), strict=True):  # fmt: skip
+        assert torch.equal(a, b)
+    rounds = [json.loads(line) for line in (threaded / "rounds.jsonl").read_text().splitlines()]
+    assert all(0.0 <= r["labels_wait_seconds"] <= r["wait_seconds"] for r in rounds[1:])
+
+
+def test_a_teacher_that_fails_in_the_labelling_thread_stops_the_run_with_its_error(tmp_path, monkeypatch, capsys):
+    label = Labeler.label
+
+    def failing(self, ids):
+        if threading.current_thread() is not threading.main_thread():
+            raise MaplError("the teacher's server went away")
+        return label(self, ids)
+
+    monkeypatch.setattr(Labeler, "label", failing)
+    run = tmp_path / "fails"
+    flags = [*TINY, "--set", "mapl.scorer_update=finetune", "--set", "mapl.finetune_epochs=1",
+             "--set", "mapl.round_lag=1"]  # fmt: skip
+    assert main(["train", "--iterations", "5", "--out", str(run), *flags]) == 2
+    assert "mapl: error: the teacher's server went away" in capsys.readouterr().err
+    assert not json.loads((run / "mapl_state.json").read_text())["round_done"]  # --resume redoes the round
 
 
 def test_early_rounds_run_before_the_regular_schedule_and_resume_on_it(tmp_path):

@@ -7,8 +7,8 @@
    the env's expert reward is still computed and logged).
 3. The buffer already holds the newest policy's trajectories (the recorder runs in every env step), so sample
    new pairs from it, label only those, retrain (or fine-tune) the scorer, swap it into the reward; back to 2.
-   With ``mapl.round_lag`` N the fit runs in a background process (``round_fit.py``) and the swap comes after N
-   more PPO iterations on the last scorer.
+   With ``mapl.round_lag`` N the labelling runs in a thread and the fit in a background process (``round_fit.py``),
+   and the swap comes after N more PPO iterations on the last scorer.
 
 A "round" is one scorer update. Its steps are ordered so that a kill at any point resumes cleanly: the
 buffer is saved, then the round's trajectories and pairs go to the label store and the round is marked
@@ -24,6 +24,7 @@ import copy
 import json
 import time
 from collections.abc import Iterator
+from concurrent.futures import Future
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -35,7 +36,7 @@ from mapl.config.methods import MaplConfig
 from mapl.config.run import RunConfig
 from mapl.errors import ConfigError, MaplError
 from mapl.methods.registry import initial_policy_steps
-from mapl.methods.round_fit import BackgroundFits, FitJob, fit, scorer_from
+from mapl.methods.round_fit import BackgroundFits, FitJob, fit, in_background, scorer_from
 from mapl.objectives.prompts import OVERALL, Query, build_queries
 from mapl.objectives.spec import load_objectives
 from mapl.rewards.lambdas import aggregation_weights
@@ -46,7 +47,7 @@ from mapl.scoring.train import PairData, ScorerTrainConfig
 from mapl.sim.arrays import Array, cast, host
 from mapl.sim.features import STATE_DIM, feature_columns, stack_features
 from mapl.store.label_store import LabelStore
-from mapl.teachers.labeler import Labeler, LabelSettings
+from mapl.teachers.labeler import Labeler, LabelSettings, LabelSummary
 from mapl.trajectories.buffer import TrajectoryBuffer
 from mapl.trajectories.recorder import TrajectoryRecorder
 
@@ -59,12 +60,12 @@ BUFFER_SAVE_EVERY = 10  # PPO iterations
 
 @dataclass
 class PendingRound:
-    """A round labelled and fitting in the background, to be finished after ``install_at`` PPO iterations."""
+    """A round labelling and fitting in the background, to be finished after ``install_at`` PPO iterations."""
 
     round: int
     iteration: int
     pairs: int
-    summary: Any
+    labels: Future[LabelSummary]  # the labelling thread's summary, once it has labelled and submitted the fit
     install_at: int
 
 
@@ -210,8 +211,8 @@ class MaplLoop:
                   install_at: int | None = None) -> dict[str, Any]:  # fmt: skip
         """Sample (or, when redoing, reload) pairs, label them, train the scorer and save everything.
 
-        ``install_at``: fit in the background process and finish the round when PPO has done that many iterations
-        (``_install_pending``); the return is then empty."""
+        ``install_at``: label in a thread and fit in the background process, and finish the round when PPO has done
+        that many iterations (``_install_pending``); the return is then empty."""
         if redo:
             rnd = self.state["round"]
             pair_ids, _, _ = self.store.pairs(round=rnd)
@@ -226,14 +227,25 @@ class MaplLoop:
             self.state = {"round": rnd, "round_done": False, "iteration": iteration,
                           "last_update_iteration": self.state["last_update_iteration"]}  # fmt: skip
             self._save_state()
-        summary = self.labeler.label(pair_ids)
-        job = self._fit_job(self._training_pairs())
         if install_at is not None:
-            self._fits.submit(job)
-            self._pending = PendingRound(rnd, iteration, len(pair_ids), summary, install_at)
+            # the scorers and the buffer's states as they are now, and a fresh scorer's weights drawn from torch's
+            # generator now, where PPO's draws would not move them: the fit labelling in place would give
+            job = self._fit_job()
+            labels = in_background(lambda: self._label_and_submit(pair_ids, job), name=f"mapl-round-{rnd}-labels")
+            self._pending = PendingRound(rnd, iteration, len(pair_ids), labels, install_at)
             return {}
-        scorer, result = fit(job, progress=self.progress)
+        summary = self.labeler.label(pair_ids)
+        scorer, result = fit(self._fit_job(self._training_pairs(self.store)), progress=self.progress)
         return self._finish_round(rnd, iteration, len(pair_ids), summary, scorer, result)
+
+    def _label_and_submit(self, pair_ids: np.ndarray, job: FitJob) -> LabelSummary:
+        """In the labelling thread, on its own connection to the store: label the round's pairs, then hand the fit
+        its training pairs and submit it. The main thread leaves the teacher and the store alone meanwhile."""
+        with LabelStore.open(self.run_dir / STORE_FILE) as store:
+            summary = Labeler(store, self.teacher, self.queries, replace(self.settings, progress=False)).label(pair_ids)
+            data = self._training_pairs(store)
+        self._fits.submit(replace(job, data=_enough_pairs(data)))
+        return summary
 
     def _install_pending(self) -> None:
         """Take the background fit (if any), finish its round and install its scorer."""
@@ -241,9 +253,11 @@ class MaplLoop:
         if pending is None:
             return
         waited = time.perf_counter()
+        summary = pending.labels.result()  # a labelling error is raised here, in the main thread
+        labels_waited = time.perf_counter() - waited
         scorer, result = self._fits.take()
-        result["wait_seconds"] = time.perf_counter() - waited
-        self._finish_round(pending.round, pending.iteration, pending.pairs, pending.summary, scorer, result)
+        result |= {"wait_seconds": time.perf_counter() - waited, "labels_wait_seconds": labels_waited}
+        self._finish_round(pending.round, pending.iteration, pending.pairs, summary, scorer, result)
         self._install_reward()
 
     def _finish_round(self, rnd: int, iteration: int, pairs: int, summary, scorer: PreferenceScorer,
@@ -278,7 +292,7 @@ class MaplLoop:
         self.buffer.next_id = max(self.buffer.next_id, int(stored.max()) + 1 if len(stored) else 0)
         self.buffer.save(self.run_dir / BUFFER_FILE)
         print(f"initial round: {len(pair_ids)} labelled pairs from {path}")
-        scorer, result = fit(self._fit_job(self._training_pairs()), progress=self.progress)
+        scorer, result = fit(self._fit_job(self._training_pairs(self.store)), progress=self.progress)
         self._keep_scorer(scorer)
         self.state.update(round_done=True)
         self._save_state()
@@ -302,8 +316,8 @@ class MaplLoop:
         partner = nearest[np.arange(n), self.rng.integers(0, k, size=n)]
         return np.stack([batch.ids[anchors], batch.ids[partner]], axis=1)
 
-    def _training_pairs(self) -> PairData:
-        data = self.store.preference_data(self.label_names, query=self.cfg.query)
+    def _training_pairs(self, store: LabelStore) -> PairData:
+        data = store.preference_data(self.label_names, query=self.cfg.query)
         keep = slice(max(0, len(data) - self.cfg.max_training_pairs), None)
         a = stack_features({k: v[keep] for k, v in data.a.items()})
         b = stack_features({k: v[keep] for k, v in data.b.items()})
@@ -311,9 +325,10 @@ class MaplLoop:
         targets = (data.soft if soft else data.label)[keep]
         return PairData(np.stack([a, b], axis=1), targets.astype(np.float32))
 
-    def _fit_job(self, data: PairData) -> FitJob:
-        if len(data) < 2:
-            raise MaplError("fewer than 2 labelled pairs: the teacher failed on every batch (see the label summary)")
+    def _fit_job(self, data: PairData | None = None) -> FitJob:
+        """The round's fit on ``data``; without it, on pairs given later (``replace(job, data=...)``), and the
+        heads' scale set on the buffer's states of now."""
+        data = _enough_pairs(data) if data is not None else PairData(np.zeros((0, 2, 0, STATE_DIM)), np.zeros((0, 0)))
         warm = self.scorer is not None and self.cfg.scorer_update == "finetune"
         if warm:
             start = copy.deepcopy(self.scorer)
@@ -430,6 +445,12 @@ class MaplLoop:
         if self._round_writer is not None:
             self._round_writer.close()
         self.store.close()
+
+
+def _enough_pairs(data: PairData) -> PairData:
+    if len(data) < 2:
+        raise MaplError("fewer than 2 labelled pairs: the teacher failed on every batch (see the label summary)")
+    return data
 
 
 def privileged_critic_width(config: RunConfig) -> int:

@@ -4,7 +4,8 @@ With ``mapl.round_lag`` N > 0 a round's fit runs in a spawned worker at the lowe
 with the last scorer for N more iterations, in whatever CPU PPO leaves idle (on two cores that was about a third
 until the learned reward got cheaper, and is now too little for a fit in 10 iterations: docs/benchmarks.md). The
 worker gets plain weights and arrays, never the run's objects, and gives back weights, so the fit is the same
-function of its inputs in either place (tests/test_round_fit.py compares the bits).
+function of its inputs in either place (tests/test_round_fit.py compares the bits). The labelling before it runs in a
+thread (``in_background``): a teacher's answers are awaited, not computed, so PPO trains through them too.
 """
 
 from __future__ import annotations
@@ -12,9 +13,12 @@ from __future__ import annotations
 import multiprocessing
 import os
 import queue
+import threading
 import time
+from collections.abc import Callable
+from concurrent.futures import Future
 from dataclasses import asdict, dataclass
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 import torch
@@ -26,6 +30,7 @@ from mapl.scoring.train import PairData, ScorerTrainConfig, torch_threads, train
 from mapl.sim.features import STATE_DIM
 
 WeightsOf = tuple[dict[str, Any], dict[str, torch.Tensor]]  # (ScorerConfig as a dict, state_dict)
+T = TypeVar("T")
 
 
 @dataclass
@@ -150,3 +155,20 @@ class BackgroundFits:
                 q.cancel_join_thread()
                 q.close()
             self._worker = self._jobs = self._results = None
+
+
+def in_background(work: Callable[[], T], name: str) -> Future[T]:
+    """``work()`` in a daemon thread, its result or exception in the future (``result()`` re-raises it here).
+
+    Daemon: a run stopped mid-labelling exits without waiting for the teacher; what was labelled is in the store,
+    and ``--resume`` redoes the round from there."""
+    future: Future[T] = Future()
+
+    def run() -> None:
+        try:
+            future.set_result(work())
+        except BaseException as exc:  # handed to whoever waits for the round
+            future.set_exception(exc)
+
+    threading.Thread(target=run, name=name, daemon=True).start()
+    return future
