@@ -251,14 +251,14 @@ def _metrics_but_the_clock(run) -> list[dict]:
 
 
 def test_with_a_round_lag_the_labels_come_from_a_thread_and_the_run_is_the_one_labelling_in_place_gives(
-    tmp_path, monkeypatch
+    tmp_path, monkeypatch, capsys
 ):
     threads = []
     label = Labeler.label
 
     def slow(self, ids):  # in the thread, PPO has gone on before the labels come (its draws, the buffer)
         threads.append(threading.current_thread().name)
-        time.sleep(0.0 if threading.current_thread() is threading.main_thread() else 1.0)
+        time.sleep(0.0 if threading.current_thread() is threading.main_thread() else 1.5)
         return label(self, ids)
 
     monkeypatch.setattr(Labeler, "label", slow)
@@ -266,6 +266,8 @@ def test_with_a_round_lag_the_labels_come_from_a_thread_and_the_run_is_the_one_l
     threaded, in_place = tmp_path / "threaded", tmp_path / "in-place"
     assert main(["train", "--iterations", "5", "--out", str(threaded), *flags]) == 0
     assert threads == ["MainThread", "mapl-round-1-labels", "mapl-round-2-labels"]
+    said = capsys.readouterr().out  # the lag of 1 iteration was too short for 1.5 s of labelling
+    assert said.count("PPO waited") == 2 and "a round_lag of about" in said
 
     def now(work, name):  # the same work, done at once in the calling thread
         future = Future()

@@ -25,7 +25,7 @@ import json
 import time
 from collections.abc import Iterator
 from concurrent.futures import Future
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -67,6 +67,7 @@ class PendingRound:
     pairs: int
     labels: Future[LabelSummary]  # the labelling thread's summary, once it has labelled and submitted the fit
     install_at: int
+    started: float = field(default_factory=time.perf_counter)
 
 
 class MaplLoop:
@@ -255,10 +256,19 @@ class MaplLoop:
         waited = time.perf_counter()
         summary = pending.labels.result()  # a labelling error is raised here, in the main thread
         labels_waited = time.perf_counter() - waited
+        if labels_waited > 1.0:
+            self._say_the_lag_was_short(pending, summary.seconds, labels_waited, ran=waited - pending.started)
         scorer, result = self._fits.take()
         result |= {"wait_seconds": time.perf_counter() - waited, "labels_wait_seconds": labels_waited}
         self._finish_round(pending.round, pending.iteration, pending.pairs, summary, scorer, result)
         self._install_reward()
+
+    def _say_the_lag_was_short(self, pending: PendingRound, labelling: float, waited: float, ran: float) -> None:
+        iterations = self.trainer.next_iteration - pending.iteration - 1  # PPO's since the round started
+        per = ran / max(iterations, 1)
+        print(f"  PPO waited {waited:.0f} s for round {pending.round}'s labels: they took {labelling:.0f} s, "
+              f"{iterations} iterations {ran:.0f} s; a round_lag of about {int(np.ceil(labelling / per))} "
+              f"would hide them")  # fmt: skip
 
     def _finish_round(self, rnd: int, iteration: int, pairs: int, summary, scorer: PreferenceScorer,
                       result: dict[str, Any]) -> dict[str, Any]:  # fmt: skip
