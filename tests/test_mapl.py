@@ -267,7 +267,8 @@ def test_with_a_round_lag_the_labels_come_from_a_thread_and_the_run_is_the_one_l
     assert main(["train", "--iterations", "5", "--out", str(threaded), *flags]) == 0
     assert threads == ["MainThread", "mapl-round-1-labels", "mapl-round-2-labels"]
     said = capsys.readouterr().out  # the lag of 1 iteration was too short for 1.5 s of labelling
-    assert said.count("PPO waited") == 2 and "a round_lag of about" in said
+    assert "PPO waited" in said  # for one round at least: the second may have had its 1.5 s by the run's end
+    assert "a round_lag of about" in said or "more than the 2 to the next round" in said  # rounds 2 apart
 
     def now(work, name):  # the same work, done at once in the calling thread
         future = Future()

@@ -264,11 +264,16 @@ class MaplLoop:
         self._install_reward()
 
     def _say_the_lag_was_short(self, pending: PendingRound, labelling: float, waited: float, ran: float) -> None:
-        iterations = self.trainer.next_iteration - pending.iteration - 1  # PPO's since the round started
-        per = ran / max(iterations, 1)
-        print(f"  PPO waited {waited:.0f} s for round {pending.round}'s labels: they took {labelling:.0f} s, "
-              f"{iterations} iterations {ran:.0f} s; a round_lag of about {int(np.ceil(labelling / per))} "
-              f"would hide them")  # fmt: skip
+        started = pending.iteration + 1  # PPO iterations done when the round began
+        iterations = self.trainer.next_iteration - started
+        need = int(np.ceil(labelling * max(iterations, 1) / max(ran, 1e-6)))
+        gap = self._next_round_after(started) - started  # a round is installed at the next one's start at the latest
+        hint = f"a round_lag of about {need} would hide them"
+        if need > gap:
+            hint = (f"hiding them takes about {need} iterations, more than the {gap} to the next round: more "
+                    "requests in flight (--llm-concurrency) would")  # fmt: skip
+        print(f"  PPO waited {waited:.0f} s for round {pending.round}'s labels ({labelling:.0f} s of labelling, "
+              f"{ran:.0f} s of PPO in {iterations} iterations); {hint}")  # fmt: skip
 
     def _finish_round(self, rnd: int, iteration: int, pairs: int, summary, scorer: PreferenceScorer,
                       result: dict[str, Any]) -> dict[str, Any]:  # fmt: skip
