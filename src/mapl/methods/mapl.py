@@ -235,7 +235,7 @@ class MaplLoop:
             labels = in_background(lambda: self._label_and_submit(pair_ids, job), name=f"mapl-round-{rnd}-labels")
             self._pending = PendingRound(rnd, iteration, len(pair_ids), labels, install_at)
             return {}
-        summary = self.labeler.label(pair_ids)
+        summary = _checked(self.labeler.label(pair_ids), rnd)
         scorer, result = fit(self._fit_job(self._training_pairs(self.store)), progress=self.progress)
         return self._finish_round(rnd, iteration, len(pair_ids), summary, scorer, result)
 
@@ -254,7 +254,7 @@ class MaplLoop:
         if pending is None:
             return
         waited = time.perf_counter()
-        summary = pending.labels.result()  # a labelling error is raised here, in the main thread
+        summary = _checked(pending.labels.result(), pending.round)  # the thread's errors are raised here
         labels_waited = time.perf_counter() - waited
         if labels_waited > 1.0:
             self._say_the_lag_was_short(pending, summary.seconds, labels_waited, ran=waited - pending.started)
@@ -460,6 +460,16 @@ class MaplLoop:
         if self._round_writer is not None:
             self._round_writer.close()
         self.store.close()
+
+
+def _checked(summary: LabelSummary, rnd: int) -> LabelSummary:
+    """A round's labelling summary, after stopping the run if the teacher refused it (a key or model that will not
+    work on the next round either), or saying so if it stopped early otherwise (a budget spent)."""
+    if summary.stopped.startswith(("auth", "not_found")):
+        raise MaplError(f"the teacher stopped round {rnd}: {summary.stopped} (--resume redoes the round)")
+    if summary.stopped:
+        print(f"  labelling stopped early ({summary.stopped}): round {rnd} trains on the pairs labelled so far")
+    return summary
 
 
 def _enough_pairs(data: PairData) -> PairData:

@@ -160,8 +160,9 @@ class BackgroundFits:
 def in_background(work: Callable[[], T], name: str) -> Future[T]:
     """``work()`` in a daemon thread, its result or exception in the future (``result()`` re-raises it here).
 
-    Daemon: a run stopped mid-labelling exits without waiting for the teacher; what was labelled is in the store,
-    and ``--resume`` redoes the round from there."""
+    Daemon: a run stopped mid-labelling exits without waiting for the rest of the round's requests (those in flight
+    finish first: 4 s after Ctrl-C with replies of 3 s); what was labelled is in the store, and ``--resume`` redoes
+    the round from there."""
     future: Future[T] = Future()
 
     def run() -> None:
