@@ -48,9 +48,9 @@ class MaplConfig:
     match_neighbours: int = 10
     scorer_update: str = "retrain"  # or "finetune": each round after the first goes on from the last scorer
     finetune_epochs: int = 20  # epochs of a fine-tune round (the first round, from scratch: scorer_train.epochs)
-    # PPO iterations a round's scorer fit (after the first round) runs in a background process, at the lowest CPU
-    # priority, while PPO goes on with the last scorer; 0: the fit runs in place and PPO waits for it
-    # (methods/round_fit.py; docs/benchmarks.md measures the wall clock it saves)
+    # PPO iterations a round (after the first) is labelled in a thread and fitted in a background process, at the
+    # lowest CPU priority, while PPO goes on with the last scorer; 0: both in place, and PPO waits for them
+    # (methods/round_fit.py; docs/benchmarks.md measures the wall clock it saves, with an LLM teacher most)
     round_lag: int = 0
     reward_mode: str = "potential"  # the paper's r_t = sigma(s_t) - sigma(s_{t-1}); "score": r_t = sigma(s_t)
     reward_scale: float = 1.0
