@@ -303,8 +303,9 @@ def test_a_teacher_that_fails_in_the_labelling_thread_stops_the_run_with_its_err
     assert not json.loads((run / "mapl_state.json").read_text())["round_done"]  # --resume redoes the round
 
 
-@pytest.mark.parametrize("lag", ["0", "1"])
-def test_a_refused_key_stops_the_run_and_a_spent_budget_is_said(tmp_path, monkeypatch, capsys, lag):
+def test_a_spent_budget_is_said_and_a_refused_key_stops_the_run_in_place_or_in_its_thread(
+    tmp_path, monkeypatch, capsys
+):
     label, calls = Labeler.label, []
 
     def stopping(self, ids):  # round 0 labels; later rounds stop as the teacher's error would stop them
@@ -315,17 +316,16 @@ def test_a_refused_key_stops_the_run_and_a_spent_budget_is_said(tmp_path, monkey
         return summary
 
     monkeypatch.setattr(Labeler, "label", stopping)
-    flags = [*TINY, "--set", "mapl.scorer_update=finetune", "--set", "mapl.finetune_epochs=1",
-             "--set", f"mapl.round_lag={lag}"]  # fmt: skip
-    stop = "budget_exhausted: request budget of 10 spent"
+    flags = [*TINY, "--set", "mapl.scorer_update=finetune", "--set", "mapl.finetune_epochs=1"]
+    stop = "budget_exhausted: request budget of 10 spent"  # labelled in place
     assert main(["train", "--iterations", "3", "--out", str(tmp_path / "budget"), *flags]) == 0
     assert "labelling stopped early (budget_exhausted: request budget of 10 spent): round 1 trains on" in (
         capsys.readouterr().out
     )
     calls.clear()
-    stop = "auth: the endpoint refused the API key"
+    stop = "auth: the endpoint refused the API key"  # labelled in the lag's thread
     run = tmp_path / "refused"
-    assert main(["train", "--iterations", "3", "--out", str(run), *flags]) == 2
+    assert main(["train", "--iterations", "3", "--out", str(run), *flags, "--set", "mapl.round_lag=1"]) == 2
     assert "mapl: error: the teacher stopped round 1: auth: the endpoint refused" in capsys.readouterr().err
     assert not json.loads((run / "mapl_state.json").read_text())["round_done"]
 

@@ -230,7 +230,7 @@ class MaplLoop:
             self._save_state()
         if install_at is not None:
             # the scorers and the buffer's states as they are now, and a fresh scorer's weights drawn from torch's
-            # generator now, where PPO's draws would not move them: the fit labelling in place would give
+            # generator now, before PPO's next draws: the fit that labelling in place would give
             job = self._fit_job()
             labels = in_background(lambda: self._label_and_submit(pair_ids, job), name=f"mapl-round-{rnd}-labels")
             self._pending = PendingRound(rnd, iteration, len(pair_ids), labels, install_at)
