@@ -465,7 +465,7 @@ class MaplLoop:
 def _checked(summary: LabelSummary, rnd: int) -> LabelSummary:
     """A round's labelling summary, after stopping the run if the teacher refused it (a key or model that will not
     work on the next round either), or saying so if it stopped early otherwise (a budget spent)."""
-    if summary.stopped.startswith(("auth", "not_found")):
+    if summary.refused:
         raise MaplError(f"the teacher stopped round {rnd}: {summary.stopped} (--resume redoes the round)")
     if summary.stopped:
         print(f"  labelling stopped early ({summary.stopped}): round {rnd} trains on the pairs labelled so far")

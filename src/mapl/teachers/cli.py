@@ -257,7 +257,7 @@ def _label(args) -> int:
         print(f"labeling {len(pair_ids)} pairs x {len(queries)} queries x K={args.votes} with {target} -> {store.path}")
         summary = Labeler(store, teacher, queries, settings).label(pair_ids)
     print("\n".join(summary.lines()))
-    if summary.stopped.startswith("auth") or summary.stopped.startswith("not_found"):
+    if summary.refused:
         raise MaplError(summary.stopped)
     return 1 if summary.stopped or summary.batches_failed else 0
 

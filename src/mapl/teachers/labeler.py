@@ -81,6 +81,11 @@ class LabelSummary:
     stopped: str = ""
     seconds: float = 0.0
 
+    @property
+    def refused(self) -> bool:
+        """Stopped because the endpoint refused the key or does not know the model: asking again will not help."""
+        return self.stopped.startswith(("auth", "not_found"))
+
     def as_dict(self) -> dict:
         out = dict(self.__dict__)
         for name in ("reply_issues", "transport_failures", "reask_failures"):
