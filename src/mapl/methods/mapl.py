@@ -356,9 +356,10 @@ class MaplLoop:
             train_cfg = replace(train_cfg, epochs=int(self.cfg.finetune_epochs))
         # the head scale is set on the states the policy visits; an imported round has only its pairs' states
         states = stack_features(self.buffer.all().features) if len(self.buffer) else data.states
-        threads = int(train_cfg.threads) or torch.get_num_threads()
+        # the threads resolved here, against the run's: a fit gives the same bits in this process or the worker
+        train_cfg = replace(train_cfg, threads=train_cfg.shards())
         return FitJob(start, self.scorer, data, states.reshape(-1, STATE_DIM), train_cfg, warm, self.lambdas,
-                      self.cfg.normalise_heads, threads)  # fmt: skip
+                      self.cfg.normalise_heads, train_cfg.threads)  # fmt: skip
 
     def _keep_scorer(self, scorer: PreferenceScorer) -> None:
         self.scorer = scorer

@@ -16,6 +16,7 @@ Attention context (``context``):
 
 from __future__ import annotations
 
+import threading
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
@@ -94,11 +95,11 @@ class PreferenceScorer(nn.Module):
         self.feature_mean.copy_(mean)
         self.feature_std.copy_(torch.clamp(std, min=1e-3))
 
-    def forward(self, states: torch.Tensor) -> torch.Tensor:
-        """Raw per-state scores (B, T, K) for state sequences (B, T, D)."""
+    def forward(self, states: torch.Tensor, dropout: ShardMasks | None = None) -> torch.Tensor:
+        """Raw per-state scores (B, T, K) for state sequences (B, T, D); ``dropout``: see ``score_states``."""
         if self.position is None:  # each state attends only to itself: score the states one by one
             b, t, d = states.shape
-            return self.score_states(states.reshape(b * t, d)).reshape(b, t, -1)
+            return self.score_states(states.reshape(b * t, d), dropout).reshape(b, t, -1)
         z = (states - self.feature_mean) / self.feature_std
         position = self.position(torch.arange(states.shape[1], device=states.device))
         if self.input_mask is None:
@@ -107,7 +108,7 @@ class PreferenceScorer(nn.Module):
         return torch.cat([head(self.final_norm(self.trunk(self.embed(z * m) + position)))
                           for head, m in zip(self.heads.values(), self.input_mask, strict=True)], dim=-1)  # fmt: skip
 
-    def score_states(self, states: torch.Tensor) -> torch.Tensor:
+    def score_states(self, states: torch.Tensor, dropout: ShardMasks | None = None) -> torch.Tensor:
         """Raw per-state scores (N, K) of independent states (N, D): one token per sequence.
 
         A lone token's attention weight is 1, so attention reduces to the value and output projections; this
@@ -115,15 +116,16 @@ class PreferenceScorer(nn.Module):
         eval mode). In training, the attention dropout of that weight becomes dropping a head's value slice:
         the same distribution as ``nn.TransformerEncoderLayer``, at a fraction of the cost. In eval mode without
         autograd (the policy-time reward) the folded form of the same weights runs (``_FoldedScorer``).
+        ``dropout``: in training, these states' rows of a batch's masks (``batch_dropout``); None: drawn here.
         """
         if self.position is None and not (self.training or torch.is_grad_enabled()):
             return self._folded().scores(states)
         z = (states - self.feature_mean) / self.feature_std
         if self.input_mask is None:
-            return self._score_normalised(z, self.heads.values())
+            return self._score_normalised(z, self.heads.values(), dropout)
         k, n = self.input_mask.shape[0], z.shape[0]
         views = (z.unsqueeze(0) * self.input_mask.unsqueeze(1)).reshape(k * n, -1)  # every head's view at once
-        h = self._score_normalised(views, [nn.Identity()]).reshape(k, n, -1)
+        h = self._score_normalised(views, [nn.Identity()], dropout).reshape(k, n, -1)
         weight, bias = self.head_matrix()
         return torch.einsum("kne,ke->nk", h, weight) + bias
 
@@ -141,10 +143,17 @@ class PreferenceScorer(nn.Module):
             self._folded_cache = _FoldedScorer(self, key)
         return self._folded_cache
 
-    def _score_normalised(self, z: torch.Tensor, outputs) -> torch.Tensor:
+    def batch_dropout(self, states: int) -> BatchMasks | None:
+        """The dropout masks of a training batch of ``states`` lone-token states, for its shards to share (None
+        where nothing is dropped)."""
+        if not (self.training and self.cfg.dropout > 0.0 and self.position is None):
+            return None
+        return BatchMasks(self.cfg.dropout, 1 if self.input_mask is None else self.input_mask.shape[0], states)
+
+    def _score_normalised(self, z: torch.Tensor, outputs, dropout: ShardMasks | None = None) -> torch.Tensor:
         """The lone-token path on normalised states (N, D): ``outputs`` applied to the final features."""
         p = self.cfg.dropout if self.training else 0.0
-        masks = _Masks(p) if p > 0.0 else None
+        masks = dropout if dropout is not None or p == 0.0 else _Masks(p)
         x = self.embed(z)
         if self.position is not None:
             x = x + self.position.weight[0]
@@ -273,5 +282,42 @@ class _Masks:
         return torch.from_numpy((draws >= self.threshold).astype(np.float32) * self.scale)
 
 
-def _dropout(x: torch.Tensor, masks: _Masks | None) -> torch.Tensor:
+class BatchMasks:
+    """A training batch's dropout masks, drawn in the order one forward pass over the whole batch draws them (the
+    same numbers), for shards of the batch that run on several threads: each shard's ``ShardMasks`` takes its
+    states' rows. Thread-safe; whichever shard first needs a mask draws it for all."""
+
+    def __init__(self, p: float, views: int, states: int) -> None:
+        self._masks = _Masks(p)  # seeded here, from the caller's thread, where one pass would seed it
+        self.views, self.states = views, states
+        self._drawn: list[torch.Tensor] = []
+        self._lock = threading.Lock()
+
+    def shard(self, start: int, stop: int) -> ShardMasks:
+        """The masks of the batch's states ``start:stop`` (in every head's view of them)."""
+        return ShardMasks(self, start, stop)
+
+    def mask(self, index: int, row_shape: tuple[int, ...]) -> torch.Tensor:
+        """The ``index``-th mask of the pass, (views * states, *row_shape)."""
+        with self._lock:
+            if index == len(self._drawn):
+                self._drawn.append(self._masks.like((self.views * self.states, *row_shape)))
+        return self._drawn[index]
+
+
+class ShardMasks:
+    """One shard's rows of a ``BatchMasks``, handed out in the order the forward pass asks for them."""
+
+    def __init__(self, batch: BatchMasks, start: int, stop: int) -> None:
+        self.batch, self.start, self.stop = batch, start, stop
+        self._next = 0
+
+    def like(self, shape: tuple[int, ...]) -> torch.Tensor:
+        full = self.batch.mask(self._next, tuple(shape[1:]))
+        self._next += 1
+        views = full.reshape(self.batch.views, self.batch.states, *shape[1:])[:, self.start : self.stop]
+        return views.reshape(shape)
+
+
+def _dropout(x: torch.Tensor, masks: _Masks | ShardMasks | None) -> torch.Tensor:
     return x if masks is None else x * masks.like(tuple(x.shape))

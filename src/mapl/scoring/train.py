@@ -8,6 +8,7 @@ for a head (NaN) are masked out of that head's loss. All pairs of a batch and al
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -18,8 +19,10 @@ from torch import nn
 
 from mapl.errors import ConfigError
 from mapl.scoring.model import PreferenceScorer
+from mapl.scoring.shards import sharded_steps
 
 PRECISIONS = ("fp32", "bf16")
+MIN_SHARD_PAIRS = 16  # below this, a shard's fixed costs (its ops' dispatch, its waits) outweigh the thread
 
 
 @dataclass
@@ -34,9 +37,11 @@ class ScorerTrainConfig:
     soft_labels: bool = False
     label_noise: float = 0.0  # LAPP's epsilon: P = (1 - e) sigmoid(R1 - R0) + e / 2
     seed: int = 0
-    # Intra-op threads while training (0: leave torch's setting). One is measured fastest for the CPU-preset
-    # scorer and keeps a round from collapsing when another process shares the cores (docs/benchmarks.md).
-    threads: int = 1
+    # Threads while training, each running a shard of every batch on one torch thread (scoring/shards.py: the
+    # same steps to float rounding; one thread: the same bits as before shards). 0: one per torch thread of the
+    # process, with at least MIN_SHARD_PAIRS pairs a shard. Intra-op threads lose to one thread on the scorer's
+    # small ops, shards win on two cores (docs/benchmarks.md, "Scorer rounds on both cores").
+    threads: int = 0
     # "bf16": the forward and backward matrix products in bfloat16 (torch autocast; weights, Adam and the loss stay
     # float32). About 1.5x faster rounds on CPUs with native bf16 (AVX-512 BF16, AMX), slower on others; not the
     # default: the paper's results and ours were trained in float32.
@@ -49,6 +54,10 @@ class ScorerTrainConfig:
             raise ConfigError(f"scorer_train.precision must be one of {', '.join(PRECISIONS)}, got {self.precision!r}")
         if int(self.threads) < 0:
             raise ConfigError(f"scorer_train.threads must be >= 0, got {self.threads}")
+
+    def shards(self) -> int:
+        """The threads a fit runs on (``threads``, resolved against the process's torch threads now)."""
+        return int(self.threads) or max(1, min(torch.get_num_threads(), self.batch_size // MIN_SHARD_PAIRS))
 
     def lr_at(self, epoch: int) -> float:
         """Learning rate of ``epoch`` (0-based): the first schedule entry whose end epoch is beyond it."""
@@ -76,13 +85,18 @@ class PairData:
 
 
 def bradley_terry_loss(
-    scores0: torch.Tensor, scores1: torch.Tensor, targets: torch.Tensor, label_noise: float = 0.0
+    scores0: torch.Tensor,
+    scores1: torch.Tensor,
+    targets: torch.Tensor,
+    label_noise: float = 0.0,
+    pairs: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """Per-head BT cross-entropy, summed over heads and averaged over labelled pairs.
 
     ``scores0``/``scores1``: per-state scores (B, M, K); ``targets``: P(tau1 better) (B, K), NaN = no label.
     ``label_noise`` e models a teacher that answers at random with probability e (LAPP):
-    P(tau1 better) = (1 - e) sigmoid(R1 - R0) + e / 2.
+    P(tau1 better) = (1 - e) sigmoid(R1 - R0) + e / 2. ``pairs``: the number of labelled pairs to average over
+    (a shard's part of its batch's loss); None: these.
     """
     logits = scores1.sum(dim=1) - scores0.sum(dim=1)
     mask = ~torch.isnan(targets)
@@ -92,7 +106,7 @@ def bradley_terry_loss(
         per = nn.functional.binary_cross_entropy(p, safe, reduction="none") * mask
     else:
         per = nn.functional.binary_cross_entropy_with_logits(logits, safe, reduction="none") * mask
-    return per.sum(dim=1).sum() / mask.any(dim=1).sum().clamp(min=1)
+    return per.sum(dim=1).sum() / (mask.any(dim=1).sum().clamp(min=1) if pairs is None else pairs)
 
 
 def pair_accuracy(model: PreferenceScorer, data: PairData, batch: int = 512) -> dict[str, float]:
@@ -162,6 +176,10 @@ def flat_parameters(model: nn.Module) -> Iterator[nn.Parameter]:
             p.grad = None
 
 
+def _shard_loss(scores0, scores1, targets, pairs, label_noise: float) -> torch.Tensor:
+    return bradley_terry_loss(scores0, scores1, targets, label_noise, pairs)
+
+
 def train_scorer(
     model: PreferenceScorer, data: PairData, cfg: ScorerTrainConfig, progress: bool = False, warm: bool = False
 ) -> dict[str, object]:
@@ -184,26 +202,18 @@ def train_scorer(
         from tqdm import tqdm
 
         epochs = tqdm(epochs, desc="scorer", unit="epoch", leave=False)
-    autocast = torch.autocast(states.device.type, torch.bfloat16, enabled=cfg.precision == "bf16")
-    with torch_threads(int(cfg.threads)), flat_parameters(model) as whole:
-        opt = torch.optim.Adam([whole], lr=cfg.lr_at(0), weight_decay=cfg.weight_decay, fused=True)
+    shards = cfg.shards() if model.position is None else 1  # the trajectory context's dropout is torch's
+    loss_of = functools.partial(_shard_loss, label_noise=cfg.label_noise)
+    adam = {"lr": cfg.lr_at(0), "weight_decay": cfg.weight_decay}
+    with torch_threads(1), flat_parameters(model) as whole, sharded_steps(model, whole, shards, loss_of, **adam) as run:
         for epoch in epochs:
-            for group in opt.param_groups:
-                group["lr"] = cfg.lr_at(epoch)
             model.train()
+            run.set_lr(cfg.lr_at(epoch))
             order = rng.permutation(len(train))
             total, batches = 0.0, 0
             for i in range(0, len(order), cfg.batch_size):
                 idx = torch.as_tensor(order[i : i + cfg.batch_size])
-                s = states[idx]
-                b, _, m, d = s.shape
-                with autocast:
-                    scores = model(s.reshape(b * 2, m, d)).float().reshape(b, 2, m, -1)
-                loss = bradley_terry_loss(scores[:, 0], scores[:, 1], targets[idx], cfg.label_noise)
-                whole.grad.zero_()
-                loss.backward()
-                opt.step()
-                total += float(loss.detach())
+                total += run.step(states[idx], targets[idx], bf16=cfg.precision == "bf16")
                 batches += 1
             losses.append(total / max(batches, 1))
     model.eval()
