@@ -211,6 +211,14 @@ def test_fine_tune_rounds_go_on_from_the_last_scorer_for_their_own_epochs_also_a
     assert not torch.equal(first["embed.weight"], last["embed.weight"])
 
 
+def test_every_round_trains_on_as_many_threads_as_the_run_has(tmp_path):
+    for threads in (2, 1):
+        run = tmp_path / f"threads-{threads}"
+        assert main(["train", "--iterations", "3", "--threads", str(threads), "--out", str(run), *TINY]) == 0
+        rounds = [json.loads(line) for line in (run / "rounds.jsonl").read_text().splitlines()]
+        assert len(rounds) == 2 and [r["threads"] for r in rounds] == [threads, threads]
+
+
 def test_a_run_that_stops_saves_the_buffer_it_ends_with_so_a_resumed_round_samples_the_newest(tmp_path, monkeypatch):
     ended, saves = {}, []
     close, save = MaplLoop.close, TrajectoryBuffer.save

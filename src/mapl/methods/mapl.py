@@ -356,8 +356,8 @@ class MaplLoop:
             train_cfg = replace(train_cfg, epochs=int(self.cfg.finetune_epochs))
         # the head scale is set on the states the policy visits; an imported round has only its pairs' states
         states = stack_features(self.buffer.all().features) if len(self.buffer) else data.states
-        # the threads resolved here, against the run's: a fit gives the same bits in this process or the worker
-        train_cfg = replace(train_cfg, threads=train_cfg.shards())
+        # resolved here, against the run's threads: a fit then gives the same bits in this process or the worker
+        train_cfg = replace(train_cfg, threads=train_cfg.shards(self.trainer.update_threads))
         return FitJob(start, self.scorer, data, states.reshape(-1, STATE_DIM), train_cfg, warm, self.lambdas,
                       self.cfg.normalise_heads, train_cfg.threads)  # fmt: skip
 

@@ -60,7 +60,8 @@ def fit(job: FitJob, progress: bool = False) -> tuple[PreferenceScorer, dict[str
         swap = swap_change(job.old, scorer, reference, job.lambdas, job.normalise) if job.old is not None else {}
     return scorer, {"val_accuracy": result["val_accuracy"], "final_loss": result["train_loss"][-1],
                     "num_train": result["num_train"], "num_val": result["num_val"], "train_seconds": train_seconds,
-                    "epochs": job.train_cfg.epochs, "fine_tuned": job.warm, **swap}  # fmt: skip
+                    "epochs": job.train_cfg.epochs, "threads": job.train_cfg.threads, "fine_tuned": job.warm,
+                    **swap}  # fmt: skip
 
 
 def swap_change(old: PreferenceScorer, new: PreferenceScorer, states: torch.Tensor, lambdas: np.ndarray,

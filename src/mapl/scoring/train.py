@@ -39,8 +39,9 @@ class ScorerTrainConfig:
     seed: int = 0
     # Threads while training, each running a shard of every batch on one torch thread (scoring/shards.py: the
     # same steps to float rounding; one thread: the same bits as before shards). 0: one per torch thread of the
-    # process, with at least MIN_SHARD_PAIRS pairs a shard. Intra-op threads lose to one thread on the scorer's
-    # small ops, shards win on two cores (docs/benchmarks.md, "Scorer rounds on both cores").
+    # process (of the run, in the MAPL loop), with at least MIN_SHARD_PAIRS pairs a shard. Intra-op threads lose
+    # to one thread on the scorer's small ops, shards win on two cores (docs/benchmarks.md, "Scorer rounds on
+    # both cores").
     threads: int = 0
     # "bf16": the forward and backward matrix products in bfloat16 (torch autocast; weights, Adam and the loss stay
     # float32). About 1.5x faster rounds on CPUs with native bf16 (AVX-512 BF16, AMX), slower on others; not the
@@ -55,9 +56,11 @@ class ScorerTrainConfig:
         if int(self.threads) < 0:
             raise ConfigError(f"scorer_train.threads must be >= 0, got {self.threads}")
 
-    def shards(self) -> int:
-        """The threads a fit runs on (``threads``, resolved against the process's torch threads now)."""
-        return int(self.threads) or max(1, min(torch.get_num_threads(), self.batch_size // MIN_SHARD_PAIRS))
+    def shards(self, available: int | None = None) -> int:
+        """The threads a fit runs on: ``threads``, or for 0 as many of ``available`` (default: the process's torch
+        threads now) as leave each shard MIN_SHARD_PAIRS pairs."""
+        available = available or torch.get_num_threads()
+        return int(self.threads) or max(1, min(available, self.batch_size // MIN_SHARD_PAIRS))
 
     def lr_at(self, epoch: int) -> float:
         """Learning rate of ``epoch`` (0-based): the first schedule entry whose end epoch is beyond it."""
