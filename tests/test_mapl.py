@@ -211,12 +211,13 @@ def test_fine_tune_rounds_go_on_from_the_last_scorer_for_their_own_epochs_also_a
     assert not torch.equal(first["embed.weight"], last["embed.weight"])
 
 
-def test_every_round_trains_on_as_many_threads_as_the_run_has(tmp_path):
-    for threads in (2, 1):
-        run = tmp_path / f"threads-{threads}"
-        assert main(["train", "--iterations", "3", "--threads", str(threads), "--out", str(run), *TINY]) == 0
+def test_a_round_in_place_trains_on_as_many_threads_as_the_run_has_and_one_beside_ppo_on_one(tmp_path):
+    for threads, lag, expected in ((2, 0, [2, 2]), (1, 0, [1, 1]), (2, 1, [2, 1])):
+        run = tmp_path / f"threads-{threads}-lag-{lag}"
+        flags = ["--threads", str(threads), "--set", f"mapl.round_lag={lag}", "--out", str(run)]
+        assert main(["train", "--iterations", "4", *flags, *TINY]) == 0
         rounds = [json.loads(line) for line in (run / "rounds.jsonl").read_text().splitlines()]
-        assert len(rounds) == 2 and [r["threads"] for r in rounds] == [threads, threads]
+        assert [r["threads"] for r in rounds][:2] == expected, rounds
 
 
 def test_a_run_that_stops_saves_the_buffer_it_ends_with_so_a_resumed_round_samples_the_newest(tmp_path, monkeypatch):

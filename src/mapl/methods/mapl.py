@@ -231,7 +231,7 @@ class MaplLoop:
         if install_at is not None:
             # the scorers and the buffer's states as they are now, and a fresh scorer's weights drawn from torch's
             # generator now, before PPO's next draws: the fit that labelling in place would give
-            job = self._fit_job()
+            job = self._fit_job(background=True)
             labels = in_background(lambda: self._label_and_submit(pair_ids, job), name=f"mapl-round-{rnd}-labels")
             self._pending = PendingRound(rnd, iteration, len(pair_ids), labels, install_at)
             return {}
@@ -340,9 +340,9 @@ class MaplLoop:
         targets = (data.soft if soft else data.label)[keep]
         return PairData(np.stack([a, b], axis=1), targets.astype(np.float32))
 
-    def _fit_job(self, data: PairData | None = None) -> FitJob:
+    def _fit_job(self, data: PairData | None = None, background: bool = False) -> FitJob:
         """The round's fit on ``data``; without it, on pairs given later (``replace(job, data=...)``), and the
-        heads' scale set on the buffer's states of now."""
+        heads' scale set on the buffer's states of now. ``background``: the fit shares the cores with PPO."""
         data = _enough_pairs(data) if data is not None else PairData(np.zeros((0, 2, 0, STATE_DIM)), np.zeros((0, 0)))
         warm = self.scorer is not None and self.cfg.scorer_update == "finetune"
         if warm:
@@ -356,8 +356,9 @@ class MaplLoop:
             train_cfg = replace(train_cfg, epochs=int(self.cfg.finetune_epochs))
         # the head scale is set on the states the policy visits; an imported round has only its pairs' states
         states = stack_features(self.buffer.all().features) if len(self.buffer) else data.states
-        # resolved here, against the run's threads: a fit then gives the same bits in this process or the worker
-        train_cfg = replace(train_cfg, threads=train_cfg.shards(self.trainer.update_threads))
+        # resolved here, so that a fit gives the same bits in this process or the worker: on the run's threads, or on
+        # one beside PPO, as the lag was measured (shards step together, at the pace of whichever PPO holds up)
+        train_cfg = replace(train_cfg, threads=train_cfg.shards(1 if background else self.trainer.update_threads))
         return FitJob(start, self.scorer, data, states.reshape(-1, STATE_DIM), train_cfg, warm, self.lambdas,
                       self.cfg.normalise_heads, train_cfg.threads)  # fmt: skip
 

@@ -3,8 +3,8 @@
 A batch's pairs are cut into one shard per thread. Each thread runs its shard's forward and backward pass on one
 torch thread, into a gradient of its own, on a replica of the model whose parameters are the model's own memory.
 Then every thread sums one slice of the flat parameter vector's gradients and takes Adam's step on that slice.
-Two waits a step, where intra-op threads wait at every one of a step's hundred small ops: on two cores the
-scorer's batches of 32 pairs train 1.5x faster this way, and two intra-op threads are slower than one
+Two waits a step, where intra-op threads wait at every one of a step's hundred small ops: on two cores a round
+in float32 trains about 1.4x faster this way, where two intra-op threads were slower than one
 (docs/benchmarks.md, "Scorer rounds on both cores"). The shards share the batch's dropout masks, so a step
 computes what one pass over the batch computes, to float rounding (the gradients' sums run in another order).
 """
