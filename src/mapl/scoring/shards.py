@@ -53,6 +53,7 @@ class ShardedSteps:
             self._pool = ThreadPoolExecutor(shards - 1, initializer=torch.set_num_threads, initargs=(1,))
 
     def set_lr(self, lr: float) -> None:
+        """The learning rate from now on (called once an epoch); the replicas take the model's train mode too."""
         for opt in self.optimizers:
             for group in opt.param_groups:
                 group["lr"] = lr
