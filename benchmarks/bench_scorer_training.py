@@ -2,7 +2,7 @@
 
     python benchmarks/bench_scorer_training.py               # paper-size scorer (256 / 512)
     python benchmarks/bench_scorer_training.py --cpu-preset  # the CPU preset's (128 / 256)
-    python benchmarks/bench_scorer_training.py --threads 2   # torch threads while training (default 1)
+    python benchmarks/bench_scorer_training.py --threads 2   # threads while training, one shard each (default 1)
     python benchmarks/bench_scorer_training.py --busy        # beside a CPU-bound process (a busy loop)
     python benchmarks/bench_scorer_training.py --cpu-preset --inputs prompt --pairs 1000   # a MAPL round's default
     python benchmarks/bench_scorer_training.py --precision bf16  # matrix products in bfloat16 (autocast)
@@ -22,7 +22,6 @@ import multiprocessing
 import time
 
 import numpy as np
-import torch
 
 from mapl.config.methods import MaplConfig
 from mapl.methods.mapl import head_inputs, queries_of
@@ -36,7 +35,7 @@ def main() -> None:
     parser.add_argument("--pairs", type=int, default=500)
     parser.add_argument("--epochs", type=int, default=80)
     parser.add_argument("--cpu-preset", action="store_true")
-    parser.add_argument("--threads", type=int, default=ScorerTrainConfig.threads, help="0: torch's default")
+    parser.add_argument("--threads", type=int, default=1, help="threads, one shard of each batch each (0: torch's)")
     parser.add_argument("--busy", action="store_true", help="run beside another CPU-bound process")
     parser.add_argument("--inputs", choices=("all", "prompt"), default="all", help="mapl.scorer_inputs")
     parser.add_argument("--precision", choices=PRECISIONS, default="fp32", help="mapl.scorer_train.precision")
@@ -68,7 +67,7 @@ def main() -> None:
                 "inputs": args.inputs,
                 "precision": args.precision,
                 "seconds": round(elapsed, 1),
-                "torch_threads": args.threads or torch.get_num_threads(),
+                "threads": ScorerTrainConfig(threads=args.threads).shards(),
                 "beside_a_busy_process": args.busy,
                 "held_out_accuracy": result["val_accuracy"],
             }

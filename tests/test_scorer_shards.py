@@ -12,7 +12,7 @@ import torch
 
 from mapl.scoring.model import PreferenceScorer, ScorerConfig
 from mapl.scoring.shards import sharded_steps
-from mapl.scoring.train import ScorerTrainConfig, _shard_loss, flat_parameters
+from mapl.scoring.train import ScorerTrainConfig, _shard_loss, bradley_terry_loss, flat_parameters
 
 SMALL = {"embed_dim": 32, "num_heads": 2, "ff_dim": 64, "objectives": ["a", "b", "c"]}
 INPUTS = [[0, 1, 19], [13, 2], [4, 5, 6, 7]]
@@ -64,22 +64,51 @@ def test_shards_under_bf16_autocast_follow_the_one_thread_step():
     torch.testing.assert_close(grad2, grad1, rtol=0.05, atol=1e-3)
 
 
-def test_a_shard_that_fails_stops_the_step_with_its_error_and_no_thread_is_left_waiting(monkeypatch):
+def test_one_shard_is_the_plain_forward_and_backward_pass_bit_for_bit():
+    torch.manual_seed(0)
+    model = PreferenceScorer(ScorerConfig(head_inputs=INPUTS, **SMALL))
+    rng = np.random.default_rng(2)
+    states = torch.as_tensor(rng.normal(size=(6, 2, 5, model.cfg.input_dim)).astype(np.float32))
+    targets = torch.as_tensor(rng.integers(0, 2, size=(6, 3)).astype(np.float32))
+    loss, grad = one_step(model, 1, states, targets)
+    plain = copy.deepcopy(model).train()
+    torch.manual_seed(7)
+    scores = plain(states.reshape(12, 5, -1)).reshape(6, 2, 5, -1)
+    expected = bradley_terry_loss(scores[:, 0], scores[:, 1], targets)
+    expected.backward()
+    assert loss == float(expected.detach())
+    assert torch.equal(grad, torch.cat([p.grad.reshape(-1) for p in plain.parameters() if p.requires_grad]))
+
+
+@pytest.mark.parametrize("failing", [0, 2])
+def test_a_shard_that_fails_stops_the_step_with_its_own_error_and_no_thread_is_left_waiting(failing):
     model = PreferenceScorer(ScorerConfig(**SMALL)).train()
-    states = torch.zeros(4, 2, 3, model.cfg.input_dim)
-    targets = torch.ones(4, 3)
+    states = torch.zeros(6, 2, 3, model.cfg.input_dim)
+    targets = torch.ones(6, 3)
     before = threading.active_count()
     loss = functools.partial(_shard_loss, label_noise=0.0)
-    with flat_parameters(model) as whole:
-        with pytest.raises(RuntimeError, match="out of memory in shard 1"):
-            with sharded_steps(model, whole, 2, loss, lr=1e-3) as run:
+    raised: list[BaseException] = []
 
-                def fail(*args, **kwargs):
-                    raise RuntimeError("out of memory in shard 1")
+    def train() -> None:
+        with flat_parameters(model) as whole:
+            try:
+                with sharded_steps(model, whole, 3, loss, lr=1e-3) as run:
 
-                monkeypatch.setattr(run.replicas[1], "forward", fail)
-                run.step(states, targets)
-    assert threading.active_count() == before  # the shard's thread ended with the steps
+                    def fail(*args, **kwargs):
+                        raise RuntimeError(f"out of memory in shard {failing}")
+
+                    run.replicas[failing].forward = fail
+                    run.step(states, targets)
+            except BaseException as exc:  # noqa: BLE001 (the test looks at it)
+                raised.append(exc)
+
+    watched = threading.Thread(target=train, daemon=True)  # a hang fails the test instead of stalling the suite
+    watched.start()
+    watched.join(timeout=60)
+    assert not watched.is_alive(), "a shard's thread was left waiting"
+    assert len(raised) == 1 and isinstance(raised[0], RuntimeError), raised
+    assert str(raised[0]) == f"out of memory in shard {failing}"
+    assert threading.active_count() == before  # the shards' threads ended with the steps
 
 
 def test_a_fit_takes_one_thread_per_torch_thread_with_at_least_16_pairs_a_shard():

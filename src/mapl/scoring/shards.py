@@ -53,16 +53,16 @@ class ShardedSteps:
             self._pool = ThreadPoolExecutor(shards - 1, initializer=torch.set_num_threads, initargs=(1,))
 
     def set_lr(self, lr: float) -> None:
-        """The learning rate from now on (called once an epoch); the replicas take the model's train mode too."""
         for opt in self.optimizers:
             for group in opt.param_groups:
                 group["lr"] = lr
-        for replica in self.replicas[1:]:
-            replica.train(self.model.training)
 
     def step(self, states: torch.Tensor, targets: torch.Tensor, bf16: bool = False) -> float:
         """One optimizer step on the pairs ``states`` (B, 2, M, D) with targets (B, K); the batch's loss."""
         b, _, m, _ = states.shape
+        for replica in self.replicas[1:]:
+            if replica.training != self.model.training:
+                replica.train(self.model.training)
         pairs = (~torch.isnan(targets)).any(dim=1).sum().clamp(min=1)
         masks = self.model.batch_dropout(b * 2 * m)
         bounds = [b * j // self.shards for j in range(self.shards + 1)]
@@ -71,8 +71,10 @@ class ShardedSteps:
         try:
             loss = self._shard(0, *work)
         except threading.BrokenBarrierError:
-            for future in futures:
-                future.result()  # a shard's own error, which broke the barrier
+            for future in futures:  # the shard whose own error broke the barrier (the others saw it broken)
+                error = future.exception()
+                if error is not None and not isinstance(error, threading.BrokenBarrierError):
+                    raise error from None
             raise
         return loss + sum(future.result() for future in futures)
 

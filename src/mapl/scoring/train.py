@@ -205,10 +205,16 @@ def train_scorer(
         from tqdm import tqdm
 
         epochs = tqdm(epochs, desc="scorer", unit="epoch", leave=False)
-    shards = cfg.shards() if model.position is None else 1  # the trajectory context's dropout is torch's
+    # the trajectory context's dropout is torch's, drawn in the pass: one shard, on its threads as intra-op threads
+    threads = cfg.shards()
+    shards, intra_op = (threads, 1) if model.position is None else (1, threads)
     loss_of = functools.partial(_shard_loss, label_noise=cfg.label_noise)
     adam = {"lr": cfg.lr_at(0), "weight_decay": cfg.weight_decay}
-    with torch_threads(1), flat_parameters(model) as whole, sharded_steps(model, whole, shards, loss_of, **adam) as run:
+    with (
+        torch_threads(intra_op),
+        flat_parameters(model) as whole,
+        sharded_steps(model, whole, shards, loss_of, **adam) as run,
+    ):
         for epoch in epochs:
             model.train()
             run.set_lr(cfg.lr_at(epoch))
