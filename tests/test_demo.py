@@ -22,8 +22,8 @@ def test_the_demo_trains_plots_summarises_and_continues(tmp_path, capsys):
     assert "rule teacher, a scripted stand-in for an LLM" in out
     assert (run / "learning_curve.png").stat().st_size > 1000 and rows(run) == 1
     config = (run / "config.yaml").read_text()
-    assert "fall_quantile: null" in config and "threads: 2" in config  # the demo's departures
-    assert "scorer_update: finetune" in config
+    assert "fall_quantile: null" in config  # the demo's departures
+    assert "scorer_update: finetune" in config and "scorer_train:\n    threads: 0" in config
     assert main(["demo", "--out", str(run), "--iterations", "1", *TOY]) == 0  # nothing left to train
     assert rows(run) == 1
     assert main(["demo", "--out", str(run), "--iterations", "2", *TOY]) == 0  # one more, resumed

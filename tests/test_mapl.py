@@ -214,7 +214,8 @@ def test_fine_tune_rounds_go_on_from_the_last_scorer_for_their_own_epochs_also_a
 def test_a_round_in_place_trains_on_as_many_threads_as_the_run_has_and_one_beside_ppo_on_one(tmp_path):
     for threads, lag, expected in ((2, 0, [2, 2]), (1, 0, [1, 1]), (2, 1, [2, 1])):
         run = tmp_path / f"threads-{threads}-lag-{lag}"
-        flags = ["--threads", str(threads), "--set", f"mapl.round_lag={lag}", "--out", str(run)]
+        flags = ["--threads", str(threads), "--set", f"mapl.round_lag={lag}", "--set", "mapl.scorer_train.threads=0"]
+        flags += ["--out", str(run)]
         assert main(["train", "--iterations", "4", *flags, *TINY]) == 0
         rounds = [json.loads(line) for line in (run / "rounds.jsonl").read_text().splitlines()]
         assert [r["threads"] for r in rounds][:2] == expected, rounds

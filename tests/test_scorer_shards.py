@@ -115,11 +115,11 @@ def test_a_fit_takes_one_thread_per_torch_thread_with_at_least_16_pairs_a_shard(
     before = torch.get_num_threads()
     try:
         torch.set_num_threads(2)
-        assert ScorerTrainConfig().shards() == 2
-        assert ScorerTrainConfig(batch_size=16).shards() == 1
-        assert ScorerTrainConfig(threads=1).shards() == 1
+        assert ScorerTrainConfig().shards() == 1  # the default: one thread
+        assert ScorerTrainConfig(threads=0).shards() == 2
+        assert ScorerTrainConfig(threads=0, batch_size=16).shards() == 1
         torch.set_num_threads(1)
-        assert ScorerTrainConfig().shards() == 1
+        assert ScorerTrainConfig(threads=0).shards() == 1
         assert ScorerTrainConfig(threads=3).shards() == 3
     finally:
         torch.set_num_threads(before)

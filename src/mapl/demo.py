@@ -21,8 +21,8 @@ DEFAULT_ITERATIONS = 120
 # A fall ends in potential 0, not in sigma's 5% quantile: the robots walk in half the env steps (tracking 0.7 after
 # about 100 iterations instead of 180), at the price of more falls (docs/benchmarks.md, section 2f). Rounds after
 # the first fine-tune the last scorer (a quarter of a round's work; the same plane results on 3 seeds,
-# docs/benchmarks.md, "Fine-tune rounds").
-DEMO_SETTINGS = ("mapl.fall_quantile=null", "mapl.scorer_update=finetune")
+# docs/benchmarks.md, "Fine-tune rounds"). The demo runs alone, so its rounds train on every thread, a shard each.
+DEMO_SETTINGS = ("mapl.fall_quantile=null", "mapl.scorer_update=finetune", "mapl.scorer_train.threads=0")
 LAST = 10  # iterations averaged for "after"
 SHOWN = (("lin_vel_tracking", "linear velocity tracking (0-1)"), ("base_height", "base height (m)"))
 
