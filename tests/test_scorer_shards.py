@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import copy
-import functools
 import threading
 
 import numpy as np
@@ -12,7 +11,7 @@ import torch
 
 from mapl.scoring.model import PreferenceScorer, ScorerConfig
 from mapl.scoring.shards import sharded_steps
-from mapl.scoring.train import ScorerTrainConfig, _shard_loss, bradley_terry_loss, flat_parameters
+from mapl.scoring.train import ScorerTrainConfig, bradley_terry_loss, flat_parameters
 
 SMALL = {"embed_dim": 32, "num_heads": 2, "ff_dim": 64, "objectives": ["a", "b", "c"]}
 INPUTS = [[0, 1, 19], [13, 2], [4, 5, 6, 7]]
@@ -22,8 +21,7 @@ def one_step(model: PreferenceScorer, shards: int, states, targets, bf16: bool =
     """The loss and summed gradient of one step from ``model``'s weights, torch's generator seeded alike."""
     m = copy.deepcopy(model).train()
     torch.manual_seed(7)  # the dropout masks' seed
-    loss = functools.partial(_shard_loss, label_noise=0.0)
-    with flat_parameters(m) as whole, sharded_steps(m, whole, shards, loss, lr=0.0) as run:
+    with flat_parameters(m) as whole, sharded_steps(m, whole, shards, bradley_terry_loss, lr=0.0) as run:
         value = run.step(states, targets, bf16)
         return value, whole.grad.clone()
 
@@ -86,13 +84,12 @@ def test_a_shard_that_fails_stops_the_step_with_its_own_error_and_no_thread_is_l
     states = torch.zeros(6, 2, 3, model.cfg.input_dim)
     targets = torch.ones(6, 3)
     before = threading.active_count()
-    loss = functools.partial(_shard_loss, label_noise=0.0)
     raised: list[BaseException] = []
 
     def train() -> None:
         with flat_parameters(model) as whole:
             try:
-                with sharded_steps(model, whole, 3, loss, lr=1e-3) as run:
+                with sharded_steps(model, whole, 3, bradley_terry_loss, lr=1e-3) as run:
 
                     def fail(*args, **kwargs):
                         raise RuntimeError(f"out of memory in shard {failing}")

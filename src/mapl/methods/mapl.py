@@ -360,7 +360,7 @@ class MaplLoop:
         # one beside PPO, as the lag was measured (shards step together, at the pace of whichever PPO holds up)
         train_cfg = replace(train_cfg, threads=train_cfg.shards(1 if background else self.trainer.update_threads))
         return FitJob(start, self.scorer, data, states.reshape(-1, STATE_DIM), train_cfg, warm, self.lambdas,
-                      self.cfg.normalise_heads, train_cfg.threads)  # fmt: skip
+                      self.cfg.normalise_heads)  # fmt: skip
 
     def _keep_scorer(self, scorer: PreferenceScorer) -> None:
         self.scorer = scorer

@@ -44,14 +44,13 @@ class FitJob:
     train_cfg: ScorerTrainConfig
     warm: bool
     lambdas: np.ndarray
-    normalise: bool
-    threads: int = 1  # torch threads for the whole fit, so it gives the same bits in either process
+    normalise: bool  # train_cfg.threads: resolved by the run, so the fit gives the same bits in either process
 
 
 def fit(job: FitJob, progress: bool = False) -> tuple[PreferenceScorer, dict[str, Any]]:
     """Train ``job.start`` on the pairs and set its heads' scale; the trained scorer and the round's figures."""
     scorer = job.start
-    with torch_threads(job.threads):
+    with torch_threads(job.train_cfg.threads):
         started = time.perf_counter()
         result = train_scorer(scorer, job.data, job.train_cfg, progress=progress, warm=job.warm)
         train_seconds = time.perf_counter() - started

@@ -22,8 +22,8 @@ from torch import nn
 
 from mapl.scoring.model import BatchMasks, PreferenceScorer
 
-# (scores0, scores1, targets, labelled pairs of the whole batch) -> the shard's part of the batch's loss
-ShardLoss = Callable[[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
+# (scores0, scores1, targets, pairs=labelled pairs of the whole batch) -> the shard's part of the batch's loss
+ShardLoss = Callable[..., torch.Tensor]
 ALIGN = 64  # elements: each thread's slice of the flat parameters starts on a cache line
 
 
@@ -89,7 +89,7 @@ class ShardedSteps:
                 rows = masks.shard(start * 2 * m, stop * 2 * m) if masks is not None else None
                 with torch.autocast(s.device.type, torch.bfloat16, enabled=bf16):
                     scores = self.replicas[j](s.reshape(n * 2, m, d), rows).float().reshape(n, 2, m, -1)
-                loss = self.loss(scores[:, 0], scores[:, 1], targets[start:stop], pairs)
+                loss = self.loss(scores[:, 0], scores[:, 1], targets[start:stop], pairs=pairs)
                 loss.backward()
                 value = float(loss.detach())
             self._barrier.wait()

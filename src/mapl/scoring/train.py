@@ -179,10 +179,6 @@ def flat_parameters(model: nn.Module) -> Iterator[nn.Parameter]:
             p.grad = None
 
 
-def _shard_loss(scores0, scores1, targets, pairs, label_noise: float) -> torch.Tensor:
-    return bradley_terry_loss(scores0, scores1, targets, label_noise, pairs)
-
-
 def train_scorer(
     model: PreferenceScorer, data: PairData, cfg: ScorerTrainConfig, progress: bool = False, warm: bool = False
 ) -> dict[str, object]:
@@ -208,7 +204,7 @@ def train_scorer(
     # the trajectory context's dropout is torch's, drawn in the pass: one shard, on its threads as intra-op threads
     threads = cfg.shards()
     shards, intra_op = (threads, 1) if model.position is None else (1, threads)
-    loss_of = functools.partial(_shard_loss, label_noise=cfg.label_noise)
+    loss_of = functools.partial(bradley_terry_loss, label_noise=cfg.label_noise)
     adam = {"lr": cfg.lr_at(0), "weight_decay": cfg.weight_decay}
     with (
         torch_threads(intra_op),
