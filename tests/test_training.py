@@ -51,7 +51,7 @@ def test_train_writes_checkpoint_and_resume_continues(tmp_path, capsys):
     assert result["velocity_error"][0]["command"] == 0.5
 
 
-def test_a_resumed_run_spreads_its_episode_lengths_as_a_new_one_does(tmp_path, monkeypatch):
+def test_a_run_resumed_without_a_continuation_spreads_its_episode_lengths_as_a_new_one_does(tmp_path, monkeypatch):
     from rsl_rl.runners import OnPolicyRunner
 
     spread, lengths = [], []
@@ -65,9 +65,10 @@ def test_a_resumed_run_spreads_its_episode_lengths_as_a_new_one_does(tmp_path, m
     monkeypatch.setattr(OnPolicyRunner, "learn", spy)
     run = tmp_path / "run"
     assert main(["train", "--iterations", "1", "--out", str(run), *SMALL]) == 0
+    (run / "checkpoints" / "continuation.pt").unlink()  # as a run stopped mid-iteration leaves it
     assert main(["train", "--resume", "--iterations", "1", "--out", str(run), "--no-progress"]) == 0
     assert spread == [True, True]
-    # a resume resets every env: without the spread all 32 would share one episode length (8 steps in)
+    # such a resume resets every env: without the spread all 32 would share one episode length (8 steps in)
     assert len(set(lengths[1].tolist())) > 8
 
 

@@ -91,3 +91,19 @@ def test_mapl_train_and_eval_on_the_warp_backend(tmp_path, device):
     assert "backend: warp" in (run / "config.yaml").read_text()
     assert main(["eval", str(run), "--num-envs", "4", "--steps", "20", "--commands", "0.5", "--posture-envs", "0"]) == 0
     assert json.loads((run / "eval.json").read_text())["tracking"]["lin_vel_tracking"] >= 0.0
+
+
+def test_warp_worlds_continued_from_a_continuation_step_as_the_worlds_it_was_taken_from():
+    g = torch.Generator().manual_seed(0)
+    actions = [2.0 * torch.randn(4, 12, generator=g) for _ in range(40)]
+    make = lambda: make_vec_env("plane", 4, seed=3, **{"physics.backend": "warp"})  # noqa: E731
+    source = make()
+    for a in actions[:10]:
+        source.step(a)
+    part = source.continuation()
+    target = make()
+    target.step(actions[0])  # another history, the solver's warm start among it
+    target.continue_from(part)
+    for a in actions[10:]:
+        (obs_a, rew_a, _, _), (obs_b, rew_b, _, _) = source.step(a), target.step(a)
+        assert torch.equal(obs_a["critic"], obs_b["critic"]) and torch.equal(rew_a, rew_b)

@@ -22,6 +22,7 @@ class RunFolder:
     CHECKPOINTS = "checkpoints"
     LATEST = "latest.pt"  # in CHECKPOINTS
     SCORER = "scorer.pt"  # in CHECKPOINTS
+    CONTINUATION = "continuation.pt"  # in CHECKPOINTS: the latest checkpoint's envs, generators, method state
     INITIAL_MODEL = "model_0.pt"  # RSL-RL's save of the untrained policy
     STORE = "labels.sqlite"
     TRAJECTORIES = "trajectories.npz"
@@ -46,6 +47,7 @@ class RunFolder:
     checkpoints = property(lambda self: self.root / self.CHECKPOINTS)
     latest = property(lambda self: self.root / self.CHECKPOINTS / self.LATEST)
     scorer = property(lambda self: self.root / self.CHECKPOINTS / self.SCORER)
+    continuation = property(lambda self: self.root / self.CHECKPOINTS / self.CONTINUATION)
     initial_model = property(lambda self: self.root / self.INITIAL_MODEL)
     store = property(lambda self: self.root / self.STORE)
     trajectories = property(lambda self: self.root / self.TRAJECTORIES)

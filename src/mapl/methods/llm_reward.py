@@ -241,6 +241,14 @@ class LLMRewardMethod:
         """PPO on the installed reward function (it never changes during the run)."""
         return self.trainer.train(iterations, show_progress)
 
+    def continuation(self) -> dict[str, Any]:
+        """Each env's last potential and the count of non-finite rewards (``mapl.continuation``)."""
+        return {"difference": self.reward.difference.continuation(), "nonfinite": self.reward.nonfinite}
+
+    def continue_from(self, part: dict[str, Any]) -> None:
+        self.reward.difference.continue_from(part["difference"])
+        self.reward.nonfinite = int(part["nonfinite"])
+
     def _on_iteration(self, iteration: int) -> None:
         writer = self.trainer.runner.logger.writer
         if self.reward is None or writer is None:

@@ -34,6 +34,7 @@ import torch
 
 from mapl.config.methods import MaplConfig
 from mapl.config.run import RunConfig
+from mapl.continuation import ContinuationMismatch, generator_state, set_generator_state
 from mapl.errors import ConfigError, MaplError
 from mapl.methods.registry import initial_policy_steps
 from mapl.methods.round_fit import BackgroundFits, FitJob, fit, in_background, scorer_from
@@ -114,6 +115,7 @@ class MaplLoop:
         if cfg.round_lag:
             self._fits.start()
         self._pending: PendingRound | None = None
+        self._cut_short = False
 
     # ------------------------------------------------------------------------------------- lifecycle
     def start(self) -> None:
@@ -168,8 +170,32 @@ class MaplLoop:
                     self._install_pending()
                 if trainer.next_iteration < end:  # a round after the last iteration waits for a resume to use it
                     self._round_if_due()
-            self._install_pending()  # a fit still in the background: saved and installed, for what comes next
+            # a fit still in the background: saved and installed, for what comes next (earlier than a run that had
+            # not stopped here would install it, so this stop has no exact continuation)
+            self._cut_short = self._pending is not None
+            self._install_pending()
         return metrics
+
+    def continuation(self) -> dict[str, Any] | None:
+        """The pair sampler's generator, the recorder's partly recorded windows and the reward's per-env history
+        (``mapl.continuation``); the buffer, scorer, store and round state are the run's files. None after a stop
+        that installed a background fit early."""
+        if self._cut_short:
+            return None
+        return {
+            "pairs_rng": generator_state(self.rng),
+            "recorder": self.recorder.continuation(),
+            "reward": None if self.reward is None else self.reward.continuation(),
+        }
+
+    def continue_from(self, part: dict[str, Any]) -> None:
+        set_generator_state(self.rng, part["pairs_rng"])
+        self.recorder.continue_from(part["recorder"], self.env.record if self._record_on_device else
+                                    self.env.state_record)  # fmt: skip
+        if (part["reward"] is None) != (self.reward is None):
+            raise ContinuationMismatch("the continuation's reward does not match the run's")
+        if self.reward is not None:
+            self.reward.continue_from(part["reward"])
 
     @contextlib.contextmanager
     def _buffer_saved_on_exit(self) -> Iterator[None]:

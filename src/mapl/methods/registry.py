@@ -20,6 +20,15 @@ class Method(Protocol):
 
     def train(self, iterations: int, show_progress: bool = True) -> dict[str, float]: ...
 
+    def continuation(self) -> dict[str, Any] | None:
+        """The method's state beyond its files, for an exact ``--resume`` (``mapl.continuation``); None: it
+        cannot go on exactly from here."""
+        ...
+
+    def continue_from(self, part: dict[str, Any]) -> None:
+        """Put back what ``continuation`` returned (after ``start`` on a resume)."""
+        ...
+
     def close(self) -> None: ...
 
 
@@ -42,6 +51,12 @@ class ExpertMethod:
 
     def train(self, iterations: int, show_progress: bool = True) -> dict[str, float]:
         return self.trainer.train(iterations, show_progress)
+
+    def continuation(self) -> dict[str, Any]:
+        return {}
+
+    def continue_from(self, part: dict[str, Any]) -> None:
+        pass
 
     def close(self) -> None:
         pass

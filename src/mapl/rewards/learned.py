@@ -22,13 +22,15 @@ tensor: no host copy per step. On a numpy env the state vectors go to ``device``
 from __future__ import annotations
 
 import copy
+from dataclasses import asdict
 
 import numpy as np
 import torch
 
+from mapl.continuation import carried, restore
 from mapl.errors import ConfigError
 from mapl.rewards.potential import PotentialDifference
-from mapl.scoring.model import PreferenceScorer
+from mapl.scoring.model import PreferenceScorer, ScorerConfig
 from mapl.scoring.train import PRECISIONS, torch_threads
 from mapl.sim.arrays import Array, ArraySpace, cast, namespace
 from mapl.sim.features import STATE_DIM, LiveStateFeatures
@@ -105,6 +107,26 @@ class LearnedReward:
             self.previous, self.blend_left = None, 0
             self.difference.restart()
         self.scorer = self._placed(scorer)
+
+    _CARRIED = ("last_heads", "last_sigma", "last_states", "floor", "fall_potential", "blend_left", "blend_steps")
+
+    def continuation(self) -> dict:
+        """Each env's history (its last potential, the interval sums) and the installed scorer's floor, fall
+        potential and blend (``mapl.continuation``); the scorers themselves are the run's files."""
+        previous = None if self.previous is None else {"config": asdict(self.previous.cfg),
+                                                       "state_dict": self.previous.state_dict()}  # fmt: skip
+        return {**carried(self, self._CARRIED), "features": self.features.continuation(),
+                "difference": self.difference.continuation(), "previous": previous}  # fmt: skip
+
+    def continue_from(self, part: dict) -> None:
+        restore(self, part, self._CARRIED)
+        self.features.continue_from(part["features"])
+        self.difference.continue_from(part["difference"])
+        self.previous = None
+        if part["previous"] is not None:  # a blend was under way
+            previous = PreferenceScorer(ScorerConfig(**part["previous"]["config"]))
+            previous.load_state_dict(part["previous"]["state_dict"])
+            self.previous = self._placed(previous)
 
     def _placed(self, scorer: PreferenceScorer) -> PreferenceScorer:
         """``scorer`` in eval mode on this reward's device: itself on the CPU, else a copy (the loop keeps

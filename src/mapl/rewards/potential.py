@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from mapl.continuation import carried, restore
 from mapl.sim.arrays import Array, ArraySpace, namespace
 
 BOUNDARIES = ("paper", "critic")
@@ -36,6 +37,12 @@ class PotentialDifference:
 
     def restart(self) -> None:
         self._restart = True
+
+    def continuation(self) -> dict:
+        return carried(self, ("prev", "_restart"))
+
+    def continue_from(self, part: dict) -> None:
+        restore(self, part, ("prev", "_restart"))
 
     def __call__(
         self,

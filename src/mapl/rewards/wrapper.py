@@ -22,12 +22,13 @@ from typing import Any
 import numpy as np
 import torch
 
+from mapl.continuation import ContinuationMismatch, carried
 from mapl.sim.arrays import Array
 
 RewardFn = Callable[[Any], Array]  # env -> (N,) rewards of the step just taken
 CriticInputs = Callable[[Array], Array]  # (N,) dones -> (N, critic_width) for the new observations
 
-_OWN = ("env", "reward", "critic_width", "critic_inputs")
+_OWN = ("env", "reward", "critic_width", "critic_inputs", "_last_extra")
 
 
 class RewardWrapper:
@@ -38,6 +39,7 @@ class RewardWrapper:
         object.__setattr__(self, "reward", reward)
         object.__setattr__(self, "critic_width", int(critic_width))
         object.__setattr__(self, "critic_inputs", None)
+        object.__setattr__(self, "_last_extra", None)  # the critic columns of the observations last returned
 
     def step(self, actions: torch.Tensor):
         obs, rew, dones, extras = self.env.step(actions)
@@ -47,8 +49,8 @@ class RewardWrapper:
             space = getattr(self.env, "arr", None)
             on_torch = space is not None and space.is_torch
             done = dones.to(space.device) if on_torch else dones.cpu().numpy().astype(bool)
-            extra = self.critic_inputs(done) if self.critic_inputs is not None else None
-            obs = self._with_critic_columns(obs, extra)
+            self._last_extra = self.critic_inputs(done) if self.critic_inputs is not None else None
+            obs = self._with_critic_columns(obs, self._last_extra)
         return obs, rew, dones, extras
 
     def _checked(self, value: Array, device: torch.device) -> torch.Tensor:
@@ -63,8 +65,22 @@ class RewardWrapper:
         return torch.from_numpy(value.astype(np.float32)).to(device)
 
     def get_observations(self):
+        """The observations the last step returned (PPO asks again each time it resumes collecting)."""
         obs = self.env.get_observations()
-        return self._with_critic_columns(obs, None) if self.critic_width else obs
+        return self._with_critic_columns(obs, self._last_extra) if self.critic_width else obs
+
+    def continuation(self) -> dict[str, Any]:
+        """The env's continuation and the critic columns of its last observations (``mapl.continuation``)."""
+        return {"env": self.env.continuation(), **carried(self, ("_last_extra",))}
+
+    def continue_from(self, part: dict[str, Any]) -> None:
+        self.env.continue_from(part["env"])
+        columns = part["_last_extra"]
+        if columns is not None and not isinstance(columns, torch.Tensor):
+            raise ContinuationMismatch("the wrapper's critic columns are not an array")
+        space = getattr(self.env, "arr", None)
+        on_torch = space is not None and space.is_torch
+        self._last_extra = None if columns is None else (columns.to(space.device) if on_torch else columns.numpy())
 
     def _with_critic_columns(self, obs, extra: Array | None):
         n = obs.batch_size[0]

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mapl.continuation import carried, restore
 from mapl.sim.arrays import Array, ArraySpace, cast, namespace
 from mapl.sim.state_record import FIELDS
 
@@ -150,6 +151,12 @@ class LiveStateFeatures:
         self.ring = {name: space.zeros((num_envs, interval), np.float32) for name in SUMMED}
         self.ptr = 0
         self.out = space.zeros((num_envs, STATE_DIM), np.float32)  # reused: this runs at every env step
+
+    def continuation(self) -> dict:
+        return carried(self, ("ring", "ptr"))
+
+    def continue_from(self, part: dict) -> None:
+        restore(self, part, ("ring", "ptr"))
 
     def __call__(self, record: Mapping[str, Array]) -> Array:
         fresh = record["episode_step"] == 1  # first step of an episode: forget the previous episode's steps

@@ -30,6 +30,7 @@ import torch
 from rsl_rl.env import VecEnv
 from tensordict import TensorDict
 
+from mapl.continuation import ContinuationMismatch, carried, generator_state, restore, restored, set_generator_state
 from mapl.errors import ConfigError
 from mapl.rewards.expert import ExpertReward, tracking_ang_vel, tracking_lin_vel
 from mapl.sim import state_record as sr
@@ -580,6 +581,40 @@ class LocomotionEnv(VecEnv):
     def inject_fault(self, env_ids: np.ndarray) -> None:
         """Corrupt the state of ``env_ids`` with NaN (for tests and fault drills)."""
         self.state[self.arr.index(np.asarray(env_ids, dtype=np.int64)), ST_QVEL] = math.nan
+
+    # ------------------------------------------------------------------------------------------ continuation
+    #: what a step reads that an earlier step wrote; the rest is derived from these (``_refresh_state``)
+    CARRIED = ("state", "sensor", "actions", "last_actions", "last_dof_vel", "commands", "feet_air_time",
+               "last_contacts", "air_time_at_touchdown", "first_contact", "episode_length", "episode_step",
+               "episode_sums", "terrain_levels", "terrain_cols", "env_origins", "terrain_types",
+               "common_step_counter", "fault_count")  # fmt: skip
+
+    def continuation(self) -> dict[str, Any]:
+        """The envs as they stand, mid-episode, with their generators and last observations (``mapl.continuation``)."""
+        return {**carried(self, self.CARRIED), "rng": generator_state(self.rng), "physics": self.physics.continuation(),
+                "noise_gen": None if self.noise_gen is None else self.noise_gen.get_state(),
+                "obs": {key: value.detach().to("cpu", copy=True) for key, value in self.obs_buf.items()}}  # fmt: skip
+
+    def continue_from(self, part: dict[str, Any]) -> None:
+        """Put the envs back as ``continuation`` found them (the same config and env count)."""
+        restore(self, part, self.CARRIED)
+        grid = self.cfg.terrain_grid
+        for name, values, size in (("level", self.terrain_levels, grid.num_rows), ("column", self.terrain_cols,
+                                                                                  grid.num_cols)):  # fmt: skip
+            if len(values) and (values.min() < 0 or values.max() >= max(size, 1)):
+                raise ContinuationMismatch(f"terrain {name}s outside 0..{size - 1}")
+        set_generator_state(self.rng, part["rng"])
+        self.physics.continue_from(part["physics"])
+        if self.noise_gen is not None:
+            self.noise_gen.set_state(part["noise_gen"])
+        self._mirror_tiles()
+        self._refresh_state()
+        obs = self.obs_buf.clone()
+        if set(part["obs"]) != set(obs.keys()):
+            raise ContinuationMismatch("the continuation's observations have other groups than this env's")
+        for key in obs.keys():
+            restored(obs[key], part["obs"][key], f"obs.{key}")
+        self.obs_buf = obs
 
     def close(self) -> None:
         """Stop the physics (the C rollout's thread pool)."""

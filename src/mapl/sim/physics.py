@@ -32,6 +32,12 @@ class Physics(Protocol):
         """Advance ``state`` (n, nstate) under ``ctrl`` (n, decimation, nu); the state and sensors after it."""
         ...
 
+    def continuation(self) -> dict:
+        """What the backend carries from one step to the next beyond the env's state rows (``mapl.continuation``)."""
+        ...
+
+    def continue_from(self, part: dict) -> None: ...
+
     def close(self) -> None: ...
 
 
@@ -54,6 +60,12 @@ class RolloutPhysics:
                              sensordata=self.out_sensor, skip_checks=True)  # fmt: skip
         return self.out_state[:, -1], self.out_sensor[:, -1]
 
+    def continuation(self) -> dict:
+        return {}  # each rollout starts from the state rows alone
+
+    def continue_from(self, part: dict) -> None:
+        pass
+
     def close(self) -> None:
         self.rollout.close()
 
@@ -67,6 +79,12 @@ class TorchOnHost:
     def step(self, state: torch.Tensor, ctrl: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         out_state, out_sensor = self.physics.step(state.numpy(), ctrl.numpy())
         return torch.from_numpy(out_state), torch.from_numpy(out_sensor)
+
+    def continuation(self) -> dict:
+        return self.physics.continuation()
+
+    def continue_from(self, part: dict) -> None:
+        self.physics.continue_from(part)
 
     def close(self) -> None:
         self.physics.close()

@@ -13,6 +13,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from mapl.continuation import restored
 from mapl.errors import ConfigError
 from mapl.sim.physics import ST_QPOS, ST_QVEL, ST_TIME
 
@@ -120,6 +121,13 @@ class WarpPhysics:
         if self._stream_pair is None or self._stream_pair[0] != stream.cuda_stream:
             self._stream_pair = (stream.cuda_stream, self.wp.stream_from_torch(stream))
         return self._stream_pair[1]
+
+    def continuation(self) -> dict:
+        """The solver's warm start, which Warp carries from one step to the next (``mapl.continuation``)."""
+        return {"qacc_warmstart": self.view["qacc_warmstart"].to("cpu", copy=True)}
+
+    def continue_from(self, part: dict) -> None:
+        restored(self.view["qacc_warmstart"], part["qacc_warmstart"], "qacc_warmstart")
 
     def close(self) -> None:
         self._graph = None

@@ -246,7 +246,9 @@ def run_train(args: argparse.Namespace) -> int:
     start = time.time()
     try:
         method.start()
+        trainer.continue_method(method)
         method.train(args.iterations, show_progress=not args.no_progress)
+        trainer.write_continuation(method)
     finally:
         method.close()
     summary = summarize(run_dir, minutes=(time.time() - start) / 60)

@@ -7,6 +7,8 @@ Layout::
     RUN/train.log            RSL-RL's per-iteration console report
     RUN/events.out.tfevents* TensorBoard logs
     RUN/checkpoints/latest.pt  rewritten atomically after every iteration
+    RUN/checkpoints/continuation.pt  when a run stopped at an iteration's end: the rest of its state, so that
+                             --resume goes on exactly (``mapl.continuation``)
     RUN/model_N.pt           RSL-RL's own saves, every save_interval iterations and at the end
     RUN/summary.json         final metrics
 """

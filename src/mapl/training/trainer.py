@@ -5,6 +5,10 @@ when it returns, the iteration is finished, its metrics (gathered from the env's
 ``checkpoints/latest.pt`` is replaced. A killed run therefore loses at most the iteration in flight.
 ``train(n)`` may be called again and again (a method's loop runs PPO in blocks between its own work); the
 iteration count, the progress bar and the metrics file carry on across calls.
+
+A run that stops at an iteration's end also leaves its continuation (``mapl.continuation``: the envs
+mid-episode, the generators, the method's own state), and ``--resume`` from that iteration goes on exactly as
+the run would have; without one (a run stopped mid-iteration) every env starts a new episode.
 """
 
 from __future__ import annotations
@@ -24,6 +28,13 @@ from rsl_rl.runners import OnPolicyRunner
 from tqdm import tqdm
 
 from mapl.config.run import RunConfig
+from mapl.continuation import (
+    ContinuationMismatch,
+    generator_states,
+    read_continuation,
+    set_generator_states,
+    write_continuation,
+)
 from mapl.errors import MaplError
 from mapl.run_folder import RunFolder
 from mapl.scoring.train import torch_threads
@@ -158,9 +169,12 @@ class Trainer:
         self.start_iteration = 0
         self.wall_time_offset = 0.0
         self.env_steps_offset = 0
+        #: the continuation a resume restored the envs from (its method part and generators are still to come)
+        self.continuation: dict[str, Any] | None = None
         if resume:
             self._resume()
         self._learning = False
+        self._continuation_on_disk = False
         self._updates = 0
         self._faults_at_iter_start = env.fault_count
         self.progress: tqdm | None = None
@@ -205,6 +219,34 @@ class Trainer:
         self._truncate_metrics(it)
         if self.env.terrain is not None and "terrain_levels" in info:  # older checkpoints: a fresh curriculum
             self.env.reset_to_tiles(info["terrain_levels"].numpy(), info["terrain_cols"].numpy())
+        self.continuation = read_continuation(self.folder.continuation, it)
+        if self.continuation is not None:
+            print(f"resuming after iteration {it} exactly where the run stopped (its continuation)")
+        else:
+            print(f"resuming after iteration {it} with no continuation of it (the run stopped mid-iteration): every "
+                  "env starts a new episode")  # fmt: skip
+
+    def continue_method(self, method: Any) -> None:
+        """On a resume with a continuation, once the method has started (which may have stepped the envs or drawn
+        from the generators): put the envs, the method's state and the generators back as they were at the stop."""
+        if self.continuation is None:
+            return
+        try:
+            self.env.continue_from(self.continuation["env"])
+            method.continue_from(self.continuation["method"])
+            set_generator_states(self.continuation["generators"])
+        except (ContinuationMismatch, KeyError, TypeError, ValueError, RuntimeError) as exc:
+            raise MaplError(f"{self.folder.continuation} does not fit this run ({exc}); delete it to resume with "
+                            "every env starting a new episode") from None  # fmt: skip
+        self._continuation_on_disk = True
+
+    def write_continuation(self, method: Any) -> None:
+        """After training stopped at an iteration's end: the continuation of the latest checkpoint."""
+        own = method.continuation()
+        if self.next_iteration == 0 or own is None:
+            return
+        parts = {"env": self.env.continuation(), "generators": generator_states(), "method": own}
+        write_continuation(self.folder.continuation, self.next_iteration - 1, parts)
 
     def _truncate_metrics(self, last_iteration: int) -> None:
         path = self.folder.metrics
@@ -244,9 +286,10 @@ class Trainer:
         self._updates = 0
         # the first learn() of a process, fresh or resumed, meets episodes that all started together (a resume
         # resets every env): spread their lengths as RSL-RL does, or every env times out at the same step
-        spread = self._t0 is None
-        if spread:
+        first = self._t0 is None
+        if first:
             self._t0 = time.time()
+        spread = first and self.continuation is None
         log_path = self.folder.train_log
         self._learning = True
         try:
@@ -259,6 +302,9 @@ class Trainer:
         return self._last_metrics
 
     def _on_step(self, env: LocomotionEnv) -> None:
+        if self._continuation_on_disk:  # it describes the checkpoint's envs no longer: a later resume starts anew
+            self.folder.continuation.unlink(missing_ok=True)
+            self._continuation_on_disk = False
         if self._learning:  # not env steps outside PPO (e.g. collecting initial trajectories)
             self.metrics.update(env)
 

@@ -15,6 +15,7 @@ from typing import Protocol
 import numpy as np
 import torch
 
+from mapl.continuation import ContinuationMismatch, carried, restore
 from mapl.sim.arrays import Array, ArraySpace, host
 from mapl.sim.device_record import DeviceRecord, host_flag
 from mapl.sim.features import SOURCE_FIELDS, downsample
@@ -168,6 +169,21 @@ class TrajectoryRecorder:
         self._count[full | done] = 0
         self._episode[done] = 0
         return n
+
+    _CARRIED = ("_ring", "_packed", "_count", "_episode", "_t", "emitted")
+
+    def continuation(self) -> dict:
+        """The envs' partly recorded windows and counters (``mapl.continuation``)."""
+        return {"fields": sorted(self._fields), **carried(self, self._CARRIED)}
+
+    def continue_from(self, part: dict, record: Mapping[str, Array]) -> None:
+        """Put back what ``continuation`` returned; ``record``: the env's record, which fixes the ring's layout."""
+        if part["fields"]:
+            if not self._fields:
+                self._allocate(record)
+            if sorted(self._fields) != part["fields"]:
+                raise ContinuationMismatch("the recorder's continuation records other fields than this env")
+        restore(self, part, self._CARRIED)
 
     def _window(self, envs: np.ndarray, slot: int) -> np.ndarray:
         """Ring slots (len(envs), horizon) of the last ``horizon`` steps, oldest first."""
