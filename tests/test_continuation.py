@@ -70,7 +70,7 @@ def test_without_a_continuation_a_resume_starts_new_episodes_and_says_so(tmp_pat
     assert metrics_but_the_clock(split)[2] != metrics_but_the_clock(whole)[2]
 
 
-def test_a_continuation_is_used_once_a_run_steps_on_from_it(tmp_path, monkeypatch, capsys):
+def test_a_continuation_is_used_once_so_a_run_stopped_after_it_resumes_with_new_episodes(tmp_path, monkeypatch, capsys):
     from mapl.training.trainer import Trainer
 
     run = tmp_path / "run"
@@ -101,6 +101,53 @@ def test_a_continuation_that_does_not_fit_the_run_is_refused_in_one_line(tmp_pat
     (run / "checkpoints" / "continuation.pt").write_bytes(b"not a torch file")  # unreadable: resumed without it
     assert main(["train", "--resume", "--iterations", "1", "--out", str(run), "--no-progress"]) == 0
     assert "no continuation of it" in capsys.readouterr().out
+
+
+def test_faults_before_the_stop_are_counted_once(tmp_path, monkeypatch):
+    from mapl.sim.locomotion import LocomotionEnv
+
+    step = LocomotionEnv.step
+
+    def faulting(self, actions):
+        if self.common_step_counter == 5:  # in iteration 0 (8 steps an iteration)
+            self.inject_fault([0, 1])
+        return step(self, actions)
+
+    monkeypatch.setattr(LocomotionEnv, "step", faulting)
+    whole, split = tmp_path / "whole", tmp_path / "split"
+    assert main(["train", "--iterations", "3", "--out", str(whole), *EXPERT]) == 0
+    train_in_chunks(split, EXPERT, (1, 2))
+    faults = [float(row["faults"]) for row in metrics_but_the_clock(split)]
+    assert faults == [2.0, 0.0, 0.0] and metrics_but_the_clock(split) == metrics_but_the_clock(whole)
+
+
+@pytest.mark.parametrize(
+    ("where", "value"),
+    [
+        (("env", "env", "common_step_counter"), -1),  # a MAPL run's env is its reward wrapper's
+        (("env", "env", "fault_count"), "many"),
+        (("env", "env", "rng", "state", "state"), 2**200),
+        (("env", "env", "terrain_levels"), torch.zeros(3, dtype=torch.int64)),
+        (("method", "recorder", "_t"), -5),
+        (("method", "reward", "features", "ptr"), 10**9),
+    ],
+    ids=["negative-count", "wrong-type", "huge-generator-state", "wrong-shape", "negative-step", "index-out-of-range"],
+)
+def test_a_crafted_continuation_is_refused_in_one_line(tmp_path, capsys, where, value):
+    run = tmp_path / "run"
+    assert main(["train", "--iterations", "1", "--out", str(run), *TINY]) == 0
+    path = run / "checkpoints" / "continuation.pt"
+    data = torch.load(path, weights_only=True)
+    part = data
+    for key in where[:-1]:
+        part = part[key]
+    assert where[-1] in part
+    part[where[-1]] = value
+    torch.save(data, path)
+    capsys.readouterr()
+    assert main(["train", "--resume", "--iterations", "1", "--out", str(run), "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "does not fit this run" in err[0]
 
 
 @pytest.mark.parametrize("arrays", ["auto", "torch"])

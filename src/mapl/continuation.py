@@ -77,7 +77,27 @@ def restored(current: Any, saved: Any, name: str) -> Any:
         for key in current:
             current[key] = restored(current[key], saved[key], f"{name}.{key}")
         return current
+    if current is not None and saved is not None and not _same_kind(current, saved):
+        raise ContinuationMismatch(f"{name}: the continuation holds a {type(saved).__name__}, this run a "
+                                   f"{type(current).__name__}")  # fmt: skip
     return saved
+
+
+def _same_kind(current: Any, saved: Any) -> bool:
+    """Whether a saved plain value may replace ``current``: the same type, or any real number for a float."""
+    if isinstance(current, bool) or isinstance(saved, bool):
+        return isinstance(current, bool) and isinstance(saved, bool)
+    if isinstance(current, float):
+        return isinstance(saved, int | float)
+    return type(saved) is type(current)
+
+
+def check_range(name: str, value: Any, low: int, high: int | None = None) -> None:
+    """Refuse a restored count or index outside ``low..high`` (inclusive; None: no upper bound)."""
+    values = value.reshape(-1) if isinstance(value, np.ndarray | torch.Tensor) else [value]
+    lo, hi = min(values, default=low), max(values, default=low)
+    if lo < low or (high is not None and hi > high):
+        raise ContinuationMismatch(f"{name} outside {low}..{'' if high is None else high}")
 
 
 def generator_states() -> dict[str, Any]:
@@ -119,7 +139,7 @@ def generator_state(rng: np.random.Generator) -> dict[str, Any]:
 def set_generator_state(rng: np.random.Generator, state: dict[str, Any]) -> None:
     try:
         rng.bit_generator.state = state
-    except (TypeError, ValueError, KeyError) as exc:
+    except (TypeError, ValueError, KeyError, OverflowError) as exc:
         raise ContinuationMismatch(f"a generator's state does not fit: {exc}") from None
 
 

@@ -27,7 +27,7 @@ from dataclasses import asdict
 import numpy as np
 import torch
 
-from mapl.continuation import carried, restore
+from mapl.continuation import carried, check_range, restore
 from mapl.errors import ConfigError
 from mapl.rewards.potential import PotentialDifference
 from mapl.scoring.model import PreferenceScorer, ScorerConfig
@@ -124,6 +124,8 @@ class LearnedReward:
         self.difference.continue_from(part["difference"])
         self.previous = None
         if part["previous"] is not None:  # a blend was under way
+            check_range("the blend's steps", self.blend_steps, 1)
+            check_range("the blend's steps left", self.blend_left, 1, self.blend_steps)
             previous = PreferenceScorer(ScorerConfig(**part["previous"]["config"]))
             previous.load_state_dict(part["previous"]["state_dict"])
             self.previous = self._placed(previous)

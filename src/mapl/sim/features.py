@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mapl.continuation import carried, restore
+from mapl.continuation import carried, check_range, restore
 from mapl.sim.arrays import Array, ArraySpace, cast, namespace
 from mapl.sim.state_record import FIELDS
 
@@ -157,6 +157,7 @@ class LiveStateFeatures:
 
     def continue_from(self, part: dict) -> None:
         restore(self, part, ("ring", "ptr"))
+        check_range("the interval sums' position", self.ptr, 0, self.interval - 1)
 
     def __call__(self, record: Mapping[str, Array]) -> Array:
         fresh = record["episode_step"] == 1  # first step of an episode: forget the previous episode's steps

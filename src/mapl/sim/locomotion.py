@@ -30,7 +30,15 @@ import torch
 from rsl_rl.env import VecEnv
 from tensordict import TensorDict
 
-from mapl.continuation import ContinuationMismatch, carried, generator_state, restore, restored, set_generator_state
+from mapl.continuation import (
+    ContinuationMismatch,
+    carried,
+    check_range,
+    generator_state,
+    restore,
+    restored,
+    set_generator_state,
+)
 from mapl.errors import ConfigError
 from mapl.rewards.expert import ExpertReward, tracking_ang_vel, tracking_lin_vel
 from mapl.sim import state_record as sr
@@ -598,6 +606,8 @@ class LocomotionEnv(VecEnv):
     def continue_from(self, part: dict[str, Any]) -> None:
         """Put the envs back as ``continuation`` found them (the same config and env count)."""
         restore(self, part, self.CARRIED)
+        for name in ("episode_length", "common_step_counter", "fault_count"):
+            check_range(name, getattr(self, name), 0)
         grid = self.cfg.terrain_grid
         for name, values, size in (("level", self.terrain_levels, grid.num_rows), ("column", self.terrain_cols,
                                                                                   grid.num_cols)):  # fmt: skip

@@ -29,7 +29,6 @@ from tqdm import tqdm
 
 from mapl.config.run import RunConfig
 from mapl.continuation import (
-    ContinuationMismatch,
     generator_states,
     read_continuation,
     set_generator_states,
@@ -169,12 +168,12 @@ class Trainer:
         self.start_iteration = 0
         self.wall_time_offset = 0.0
         self.env_steps_offset = 0
-        #: the continuation a resume restored the envs from (its method part and generators are still to come)
+        #: the continuation a resume read, and whether ``continue_method`` has put the run back as it was
         self.continuation: dict[str, Any] | None = None
+        self.continued = False
         if resume:
             self._resume()
         self._learning = False
-        self._continuation_on_disk = False
         self._updates = 0
         self._faults_at_iter_start = env.fault_count
         self.progress: tqdm | None = None
@@ -228,17 +227,20 @@ class Trainer:
 
     def continue_method(self, method: Any) -> None:
         """On a resume with a continuation, once the method has started (which may have stepped the envs or drawn
-        from the generators): put the envs, the method's state and the generators back as they were at the stop."""
+        from the generators): put the envs, the method's state and the generators back as they were at the stop.
+        The file is then deleted: from here on it describes the run no longer (a later stop writes a new one)."""
         if self.continuation is None:
             return
         try:
             self.env.continue_from(self.continuation["env"])
             method.continue_from(self.continuation["method"])
             set_generator_states(self.continuation["generators"])
-        except (ContinuationMismatch, KeyError, TypeError, ValueError, RuntimeError) as exc:
+        except (MaplError, KeyError, TypeError, ValueError, RuntimeError, OverflowError, AttributeError) as exc:
             raise MaplError(f"{self.folder.continuation} does not fit this run ({exc}); delete it to resume with "
                             "every env starting a new episode") from None  # fmt: skip
-        self._continuation_on_disk = True
+        self.folder.continuation.unlink(missing_ok=True)
+        self.continued = True
+        self._faults_at_iter_start = self.env.fault_count
 
     def write_continuation(self, method: Any) -> None:
         """After training stopped at an iteration's end: the continuation of the latest checkpoint."""
@@ -289,7 +291,7 @@ class Trainer:
         first = self._t0 is None
         if first:
             self._t0 = time.time()
-        spread = first and self.continuation is None
+        spread = first and not self.continued
         log_path = self.folder.train_log
         self._learning = True
         try:
@@ -302,9 +304,6 @@ class Trainer:
         return self._last_metrics
 
     def _on_step(self, env: LocomotionEnv) -> None:
-        if self._continuation_on_disk:  # it describes the checkpoint's envs no longer: a later resume starts anew
-            self.folder.continuation.unlink(missing_ok=True)
-            self._continuation_on_disk = False
         if self._learning:  # not env steps outside PPO (e.g. collecting initial trajectories)
             self.metrics.update(env)
 

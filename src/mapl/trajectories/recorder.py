@@ -15,7 +15,7 @@ from typing import Protocol
 import numpy as np
 import torch
 
-from mapl.continuation import ContinuationMismatch, carried, restore
+from mapl.continuation import ContinuationMismatch, carried, check_range, restore
 from mapl.sim.arrays import Array, ArraySpace, host
 from mapl.sim.device_record import DeviceRecord, host_flag
 from mapl.sim.features import SOURCE_FIELDS, downsample
@@ -184,6 +184,8 @@ class TrajectoryRecorder:
             if sorted(self._fields) != part["fields"]:
                 raise ContinuationMismatch("the recorder's continuation records other fields than this env")
         restore(self, part, self._CARRIED)
+        for name in ("_count", "_episode", "_t", "emitted"):
+            check_range(f"the recorder's {name.strip('_')}", getattr(self, name), 0)
 
     def _window(self, envs: np.ndarray, slot: int) -> np.ndarray:
         """Ring slots (len(envs), horizon) of the last ``horizon`` steps, oldest first."""
