@@ -4,8 +4,8 @@ A checkpoint holds the networks and the optimiser; a continuation holds the rest
 iteration's end: the envs mid-episode (physics state, commands, counters, the last observations), the random
 generators (torch's, numpy's, Python's, the env's and a method's own) and a method's per-env history (MAPL's
 partly recorded trajectories and the potential of each env's last state). A run that stops at an iteration's end
-(its ``--iterations`` done) writes one, and ``--resume`` from it gives the run that never stopped, bit for bit on
-the C backend (``tests/test_continuation.py``). A run stopped mid-iteration (Ctrl-C, a kill) leaves none for its
+(its ``--iterations`` done) writes one, and ``--resume`` from it gives the run that never stopped, bit for bit
+(``tests/test_continuation.py``; the envs on both physics backends). A run stopped mid-iteration (Ctrl-C, a kill) leaves none for its
 last checkpoint and resumes as before: every env reset, episode lengths spread again.
 
 Saved with ``torch.save`` and read with ``torch.load(weights_only=True)``: tensors and plain containers only.
@@ -127,8 +127,9 @@ def set_generator_states(states: dict[str, Any]) -> None:
     np.random.set_state({**legacy, "state": {"key": key, "pos": legacy["state"]["pos"]}})
     version, internal, gauss = states["python"]
     random.setstate((version, tuple(internal), gauss))
-    if "cuda" in states and torch.cuda.is_available():
-        torch.cuda.set_rng_state_all(states["cuda"])
+    if "cuda" in states and torch.cuda.is_available():  # on as many GPUs as both machines have
+        for device, state in enumerate(states["cuda"][: torch.cuda.device_count()]):
+            torch.cuda.set_rng_state(state, device)
 
 
 def generator_state(rng: np.random.Generator) -> dict[str, Any]:
