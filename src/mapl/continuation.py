@@ -54,6 +54,8 @@ def _saved(value: Any) -> Any:
         return value.detach().to("cpu", copy=True)
     if isinstance(value, dict):
         return {k: _saved(v) for k, v in value.items()}
+    if isinstance(value, np.generic):  # numpy's scalars as Python's: the weights-only reader takes no numpy types
+        return value.item()
     if value is None or isinstance(value, bool | int | float | str):
         return value
     raise TypeError(f"cannot carry a {type(value).__name__} in a continuation")

@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from mapl.config.methods import LLMRewardConfig
+from mapl.continuation import check_range
 from mapl.errors import ConfigError, MaplError
 from mapl.files import read_text
 from mapl.methods.registry import initial_policy_steps
@@ -248,6 +249,7 @@ class LLMRewardMethod:
     def continue_from(self, part: dict[str, Any]) -> None:
         self.reward.difference.continue_from(part["difference"])
         self.reward.nonfinite = int(part["nonfinite"])
+        check_range("the count of non-finite rewards", self.reward.nonfinite, 0)
 
     def _on_iteration(self, iteration: int) -> None:
         writer = self.trainer.runner.logger.writer

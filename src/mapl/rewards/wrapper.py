@@ -76,8 +76,9 @@ class RewardWrapper:
     def continue_from(self, part: dict[str, Any]) -> None:
         self.env.continue_from(part["env"])
         columns = part["_last_extra"]
-        if columns is not None and not isinstance(columns, torch.Tensor):
-            raise ContinuationMismatch("the wrapper's critic columns are not an array")
+        width = (self.env.num_envs, self.critic_width)
+        if columns is not None and (not isinstance(columns, torch.Tensor) or tuple(columns.shape) != width):
+            raise ContinuationMismatch(f"the wrapper's critic columns are not a {width} array")
         space = getattr(self.env, "arr", None)
         on_torch = space is not None and space.is_torch
         self._last_extra = None if columns is None else (columns.to(space.device) if on_torch else columns.numpy())

@@ -222,8 +222,8 @@ class Trainer:
         if self.continuation is not None:
             print(f"resuming after iteration {it} exactly where the run stopped (its continuation)")
         else:
-            print(f"resuming after iteration {it} with no continuation of it (the run stopped mid-iteration): every "
-                  "env starts a new episode")  # fmt: skip
+            print(f"resuming after iteration {it} with no continuation of it (a run leaves one when it ends its "
+                  "iterations; a resume uses it up): every env starts a new episode")  # fmt: skip
 
     def continue_method(self, method: Any) -> None:
         """On a resume with a continuation, once the method has started (which may have stepped the envs or drawn
@@ -286,8 +286,8 @@ class Trainer:
                 return self.train(num_iterations)
         self._learn_start = self.next_iteration
         self._updates = 0
-        # the first learn() of a process, fresh or resumed, meets episodes that all started together (a resume
-        # resets every env): spread their lengths as RSL-RL does, or every env times out at the same step
+        # the first learn() of a process, fresh or resumed without a continuation, meets episodes that all started
+        # together: spread their lengths as RSL-RL does, or every env times out at the same step
         first = self._t0 is None
         if first:
             self._t0 = time.time()
