@@ -40,8 +40,8 @@ class ScorerTrainConfig:
     # Threads while training, each running a shard of every batch on one torch thread (scoring/shards.py: the
     # same steps to float rounding; one thread: the same bits as before shards). 0: one per torch thread of the
     # process (of the run, in the MAPL loop), with at least MIN_SHARD_PAIRS pairs a shard. Shards train a round
-    # 1.3-1.4x faster on two cores, but on the same code every sharded plane run ended below every one-thread run
-    # (3 seeds each) with the fits themselves alike, so one thread stays the default (docs/benchmarks.md).
+    # 1.3-1.4x faster on two cores, but on the same code the sharded plane runs ended 0.016 below the one-thread runs
+    # (4 seeds each) with the fits themselves alike, so one thread stays the default (docs/benchmarks.md).
     threads: int = 1
     # "bf16": the forward and backward matrix products in bfloat16 (torch autocast; weights, Adam and the loss stay
     # float32). About 1.5x faster rounds on CPUs with native bf16 (AVX-512 BF16, AMX), slower on others; not the
