@@ -42,8 +42,9 @@ def train_in_chunks(run, args: list[str], chunks: tuple[int, ...]) -> None:
         # rounds after iterations 2 and 4: the stop after 2 leaves its round to the resume, the one after 3 is mid-block
         (TINY, (2, 1, 2)),
         (LLM_REWARD, (3, 2)),
+        ([*TINY, "--set", "mapl.swap_blend=2"], (3, 2)),  # the stop after 3 is in the blend of round 1's scorer
     ],
-    ids=["expert", "mapl", "llm-reward"],
+    ids=["expert", "mapl", "llm-reward", "mapl-blend"],
 )
 def test_a_run_stopped_and_resumed_at_iteration_ends_is_the_run_that_never_stopped(tmp_path, args, chunks):
     whole, split = tmp_path / "whole", tmp_path / "split"

@@ -113,7 +113,7 @@ def generator_states() -> dict[str, Any]:
                 "key": torch.from_numpy(legacy["state"]["key"].astype(np.int64)),
                 "pos": int(legacy["state"]["pos"]),
             },
-        },  # fmt: skip
+        },
         "python": random.getstate(),
     }
     if torch.cuda.is_available() and torch.cuda.is_initialized():

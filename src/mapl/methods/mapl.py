@@ -37,13 +37,13 @@ from mapl.config.run import RunConfig
 from mapl.continuation import ContinuationMismatch, generator_state, set_generator_state
 from mapl.errors import ConfigError, MaplError
 from mapl.methods.registry import initial_policy_steps
-from mapl.methods.round_fit import BackgroundFits, FitJob, fit, in_background, scorer_from
+from mapl.methods.round_fit import BackgroundFits, FitJob, fit, in_background
 from mapl.objectives.prompts import OVERALL, Query, build_queries
 from mapl.objectives.spec import load_objectives
 from mapl.rewards.lambdas import aggregation_weights
 from mapl.rewards.learned import LearnedReward, critic_width
 from mapl.run_folder import RunFolder, write_atomic
-from mapl.scoring.model import PreferenceScorer, ScorerConfig
+from mapl.scoring.model import PreferenceScorer, ScorerConfig, scorer_from
 from mapl.scoring.train import PairData, ScorerTrainConfig
 from mapl.sim.arrays import Array, cast, host
 from mapl.sim.features import STATE_DIM, feature_columns, stack_features

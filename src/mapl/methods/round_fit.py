@@ -17,7 +17,7 @@ import threading
 import time
 from collections.abc import Callable
 from concurrent.futures import Future
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from typing import Any, TypeVar
 
 import numpy as np
@@ -25,11 +25,10 @@ import torch
 
 from mapl.errors import MaplError
 from mapl.rewards.learned import head_scores
-from mapl.scoring.model import PreferenceScorer, ScorerConfig
+from mapl.scoring.model import PreferenceScorer, scorer_from, weights_of
 from mapl.scoring.train import PairData, ScorerTrainConfig, torch_threads, train_scorer
 from mapl.sim.features import STATE_DIM
 
-WeightsOf = tuple[dict[str, Any], dict[str, torch.Tensor]]  # (ScorerConfig as a dict, state_dict)
 T = TypeVar("T")
 
 
@@ -73,17 +72,6 @@ def swap_change(old: PreferenceScorer, new: PreferenceScorer, states: torch.Tens
     spread = float(before.std()) or 1.0
     corr = float(np.corrcoef(before, after)[0, 1]) if before.std() > 0 and after.std() > 0 else float("nan")
     return {"swap_sigma_corr": corr, "swap_sigma_change": float(np.sqrt(np.mean((after - before) ** 2))) / spread}
-
-
-def weights_of(scorer: PreferenceScorer) -> WeightsOf:
-    return asdict(scorer.cfg), {k: v.detach().clone() for k, v in scorer.state_dict().items()}
-
-
-def scorer_from(weights: WeightsOf) -> PreferenceScorer:
-    config, state = weights
-    scorer = PreferenceScorer(ScorerConfig(**config))
-    scorer.load_state_dict(state)
-    return scorer.eval()
 
 
 def _serve(jobs, results, nice: int) -> None:

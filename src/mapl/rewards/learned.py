@@ -22,7 +22,6 @@ tensor: no host copy per step. On a numpy env the state vectors go to ``device``
 from __future__ import annotations
 
 import copy
-from dataclasses import asdict
 
 import numpy as np
 import torch
@@ -30,7 +29,7 @@ import torch
 from mapl.continuation import carried, check_range, restore
 from mapl.errors import ConfigError
 from mapl.rewards.potential import PotentialDifference
-from mapl.scoring.model import PreferenceScorer, ScorerConfig
+from mapl.scoring.model import PreferenceScorer, scorer_from, weights_of
 from mapl.scoring.train import PRECISIONS, torch_threads
 from mapl.sim.arrays import Array, ArraySpace, cast, namespace
 from mapl.sim.features import STATE_DIM, LiveStateFeatures
@@ -113,8 +112,7 @@ class LearnedReward:
     def continuation(self) -> dict:
         """Each env's history (its last potential, the interval sums) and the installed scorer's floor, fall
         potential and blend (``mapl.continuation``); the scorers themselves are the run's files."""
-        previous = None if self.previous is None else {"config": asdict(self.previous.cfg),
-                                                       "state_dict": self.previous.state_dict()}  # fmt: skip
+        previous = None if self.previous is None else weights_of(self.previous)
         return {**carried(self, self._CARRIED), "features": self.features.continuation(),
                 "difference": self.difference.continuation(), "previous": previous}  # fmt: skip
 
@@ -126,9 +124,7 @@ class LearnedReward:
         if part["previous"] is not None:  # a blend was under way
             check_range("the blend's steps", self.blend_steps, 1)
             check_range("the blend's steps left", self.blend_left, 1, self.blend_steps)
-            previous = PreferenceScorer(ScorerConfig(**part["previous"]["config"]))
-            previous.load_state_dict(part["previous"]["state_dict"])
-            self.previous = self._placed(previous)
+            self.previous = self._placed(scorer_from(tuple(part["previous"])))
 
     def _placed(self, scorer: PreferenceScorer) -> PreferenceScorer:
         """``scorer`` in eval mode on this reward's device: itself on the CPU, else a copy (the loop keeps

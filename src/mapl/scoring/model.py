@@ -263,6 +263,22 @@ class _FoldedScorer:
         return torch.einsum("nke,ke->nk", h.reshape(n, self.views, -1), head_w) + head_b
 
 
+WeightsOf = tuple[dict, dict[str, torch.Tensor]]  # (ScorerConfig as a dict, state_dict)
+
+
+def weights_of(scorer: PreferenceScorer) -> WeightsOf:
+    """A scorer as plain data (its config and a copy of its state dict), to pickle or save weights-only."""
+    return asdict(scorer.cfg), {k: v.detach().clone() for k, v in scorer.state_dict().items()}
+
+
+def scorer_from(weights: WeightsOf) -> PreferenceScorer:
+    """The scorer ``weights_of`` described, in eval mode."""
+    config, state = weights
+    scorer = PreferenceScorer(ScorerConfig(**config))
+    scorer.load_state_dict(state)
+    return scorer.eval()
+
+
 def _fold_norm(norm: nn.LayerNorm, weight: torch.Tensor, bias: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """``(W', b')`` with ``W' y + b' = W norm(x) + b`` where ``y`` is ``x`` normalised without scale or shift."""
     return (weight * norm.weight).contiguous(), weight @ norm.bias + bias
