@@ -29,6 +29,16 @@ def networks(run) -> dict[str, torch.Tensor]:
     return {f"{part}.{k}": v for part in ("actor_state_dict", "critic_state_dict") for k, v in data[part].items()}
 
 
+def rounds_of(run) -> list[tuple]:
+    """Each scorer round's iteration, final loss and held-out accuracy (none for a method without rounds)."""
+    path = run / "rounds.jsonl"
+    if not path.is_file():
+        return []
+    return [
+        (r["iteration"], r["final_loss"], r["val_accuracy"]) for r in map(json.loads, path.read_text().splitlines())
+    ]
+
+
 def train_in_chunks(run, args: list[str], chunks: tuple[int, ...]) -> None:
     assert main(["train", "--iterations", str(chunks[0]), "--out", str(run), *args]) == 0
     for n in chunks[1:]:
@@ -53,10 +63,7 @@ def test_a_run_stopped_and_resumed_at_iteration_ends_is_the_run_that_never_stopp
     assert metrics_but_the_clock(split) == metrics_but_the_clock(whole)
     a, b = networks(whole), networks(split)
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
-    if (whole / "rounds.jsonl").is_file():
-        rounds = [[(r["iteration"], r["final_loss"], r["val_accuracy"]) for r in map(json.loads, (run / "rounds.jsonl")
-                   .read_text().splitlines())] for run in (whole, split)]  # fmt: skip
-        assert rounds[0] == rounds[1] and len(rounds[0]) == 3
+    assert rounds_of(split) == rounds_of(whole) and len(rounds_of(whole)) == (3 if "mapl" in args else 0)
 
 
 def test_without_a_continuation_a_resume_starts_new_episodes_and_says_so(tmp_path, capsys):

@@ -3,6 +3,11 @@
 from __future__ import annotations
 
 import json
+import os
+import signal
+import subprocess
+import sys
+import time
 
 import pytest
 import yaml
@@ -162,3 +167,29 @@ def test_two_sweeps_of_one_grid_merge_their_results_into_one_manifest(tmp_path):
     runs = {r["run_id"]: r for r in json.loads((grid.runs_dir / "sweep.json").read_text())["runs"]}
     assert [runs[s.run_id]["step"] for s in specs] == [39, 39]
     assert not list(grid.runs_dir.glob("*.tmp"))
+
+
+@pytest.mark.parametrize("how", ["ctrl-c", "sigterm"])
+def test_a_stopped_sweep_starts_no_new_run_and_its_runs_stop_at_an_iteration_end(tmp_path, how):
+    """Ctrl-C reaches the whole process group; a SIGTERM to the sweep alone is passed on to its runs. (The sweep is a
+    process group of its own here, so that the signal reaches nothing else.)"""
+    grid = tmp_path / "grid.yaml"
+    grid.write_text(yaml.safe_dump({
+        "name": "stop", "iterations": 300, "common": [a for a in TINY_PPO if a != "--no-progress"],
+        "experiments": {"main": {"methods": ["expert"], "terrains": ["plane"], "seeds": [0, 1]}},
+    }))  # fmt: skip
+    runs = tmp_path / "runs"
+    cmd = [sys.executable, "-m", "mapl.cli", "sweep", str(grid), "--runs-dir", str(runs), "--jobs", "1",
+           "--no-progress"]  # fmt: skip
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    first, second = runs / "plane/expert/s0", runs / "plane/expert/s1"
+    deadline = time.monotonic() + 120
+    while completed_iterations(first) < 2 and completed_iterations(second) < 2 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    started, waiting = (first, second) if completed_iterations(first) >= 2 else (second, first)
+    os.killpg(proc.pid, signal.SIGINT) if how == "ctrl-c" else proc.send_signal(signal.SIGTERM)
+    err = proc.communicate(timeout=120)[1]
+    assert proc.returncode == 130 and "the sweep stops" in err and "Traceback" not in err, err
+    assert (started / "checkpoints" / "continuation.pt").is_file()  # stopped at an iteration's end
+    assert 2 <= completed_iterations(started) < 300 and completed_iterations(waiting) == 0
+    assert "stopped after iteration" in (started / "sweep.log").read_text()

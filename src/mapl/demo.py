@@ -51,9 +51,10 @@ def run_demo(args: argparse.Namespace) -> int:
 
     started = time.perf_counter()
     out = Path(args.out)
-    done = len(_metrics(out)) if RunFolder(out).latest.is_file() else 0
+    started_before = RunFolder(out).latest.is_file()  # a run stopped by a signal may have a checkpoint and no rows
+    done = len(_metrics(out)) if started_before else 0
     if done < args.iterations:
-        _run(main, _train_args(args, out, resume=done > 0, iterations=args.iterations - done))
+        _run(main, _train_args(args, out, resume=started_before, iterations=args.iterations - done))
     curve = out / "learning_curve.png"
     _run(main, ["plot", str(out), "--metric", "lin_vel_tracking", "--x", "env_steps", "--out", str(curve)])
     clips = {} if args.no_video else _clips(main, args, out)

@@ -160,16 +160,18 @@ class MaplLoop:
         end = trainer.next_iteration + iterations
         metrics: dict[str, float] = {}
         with trainer.progress_bar(end, show_progress), self._buffer_saved_on_exit():
-            self._round_if_due()  # a run stopped between a block's last iteration and its round
-            while trainer.next_iteration < end:
+            if not trainer.stopping:
+                self._round_if_due()  # a run stopped between a block's last iteration and its round
+            # a signal's stop (trainer.stopping) ends the loop where an earlier ``end`` would have
+            while trainer.next_iteration < end and not trainer.stopping:
                 stop = min(self._next_round_after(trainer.next_iteration), end)
                 if self._pending is not None:
                     stop = min(stop, self._pending.install_at)
                 metrics = trainer.train(stop - trainer.next_iteration) or metrics  # PPO on the installed reward
                 if self._pending is not None and trainer.next_iteration >= self._pending.install_at:
                     self._install_pending()
-                if trainer.next_iteration < end:  # a round after the last iteration waits for a resume to use it
-                    self._round_if_due()
+                if trainer.next_iteration < end and not trainer.stopping:  # a round after the last iteration
+                    self._round_if_due()  # waits for a resume to use it
             # a fit still in the background: saved and installed, for what comes next (earlier than a run that had
             # not stopped here would install it, so this stop has no exact continuation)
             self._cut_short = self._pending is not None

@@ -10,12 +10,14 @@ thread (``in_background``): a teacher's answers are awaited, not computed, so PP
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing
 import os
 import queue
+import signal
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from concurrent.futures import Future
 from dataclasses import dataclass
 from typing import Any, TypeVar
@@ -108,7 +110,8 @@ class BackgroundFits:
             self._jobs, self._results = ctx.Queue(), ctx.Queue()
             self._worker = ctx.Process(target=_serve, args=(self._jobs, self._results, self.nice),
                                        daemon=True)  # fmt: skip
-            self._worker.start()
+            with _sigint_blocked():  # inherited: not even a traceback while it imports torch
+                self._worker.start()
 
     def submit(self, job: FitJob) -> None:
         self.start()
@@ -143,6 +146,17 @@ class BackgroundFits:
                 q.cancel_join_thread()
                 q.close()
             self._worker = self._jobs = self._results = None
+
+
+@contextlib.contextmanager
+def _sigint_blocked() -> Iterator[None]:
+    """SIGINT held back in this thread (a Ctrl-C meanwhile is delivered after): a process started here keeps it
+    blocked. Ctrl-C reaches the terminal's whole process group, and it is the run that decides how to stop."""
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
 
 
 def in_background(work: Callable[[], T], name: str) -> Future[T]:

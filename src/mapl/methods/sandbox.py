@@ -56,6 +56,7 @@ class RewardSandbox:
             cwd=self._dir,
             env=env,
             close_fds=True,
+            start_new_session=True,  # not in the terminal's process group: Ctrl-C is for the run to handle
         )
         try:
             self._send(json.dumps(self._init_message(source, memory_mb)).encode(), startup_timeout_s)

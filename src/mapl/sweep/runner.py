@@ -14,16 +14,16 @@ import fcntl
 import json
 import os
 import shlex
-import subprocess
 import sys
 import time
-from concurrent.futures import ThreadPoolExecutor, as_completed
+from concurrent.futures import ThreadPoolExecutor, as_completed, wait
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
 from mapl.errors import ConfigError, MaplError
 from mapl.run_folder import RunFolder, write_atomic
+from mapl.sweep.children import run_child, running, sigterm_passed_on
 from mapl.sweep.grid import Grid, RunSpec
 
 MAPL = [sys.executable, "-m", "mapl.cli"]
@@ -91,7 +91,7 @@ def execute_run(spec_dict: dict, run_dir: str, iterations: int, threads: int, ev
         for cmd in commands:
             log.write(f"\n$ {shlex.join(cmd)}\n")
             log.flush()
-            rc = subprocess.run(cmd, stdout=log, stderr=subprocess.STDOUT, env={**os.environ, **env}).returncode
+            rc = run_child(cmd, log, env={**os.environ, **env})
             if rc != 0:
                 result.update(status="failed", returncode=rc, error=_tail(path / "sweep.log"))
                 break
@@ -123,7 +123,7 @@ def execute_job(name: str, job: dict[str, Any], runs_dir: str) -> dict[str, Any]
     with (out / "sweep.log").open("a") as log:
         log.write(f"\n$ {shlex.join(cmd)}\n")
         log.flush()
-        rc = subprocess.run(cmd, stdout=log, stderr=subprocess.STDOUT).returncode
+        rc = run_child(cmd, log)
     result = {"run_id": f"job:{name}", "commands": [user_command(cmd)], "wall_s": round(time.time() - start, 1)}
     if rc != 0:
         return {**result, "status": "failed", "returncode": rc, "error": _tail(out / "sweep.log")}
@@ -163,17 +163,28 @@ def _run_local(grid: Grid, tasks, jobs: int, threads: int, progress: bool) -> li
     from tqdm import tqdm
 
     results = []
-    with ThreadPoolExecutor(max_workers=max(1, jobs)) as pool:
-        futures = [
-            pool.submit(execute_run if kind == "run" else execute_job, *_submit_args(grid, kind, item, threads))
-            for kind, item in tasks
-        ]
-        bar = tqdm(total=len(futures), desc="sweep", unit="run", disable=not progress)
-        for future in as_completed(futures):
-            results.append(future.result())
-            bar.set_postfix_str(results[-1]["run_id"])
-            bar.update()
-        bar.close()
+    pool = ThreadPoolExecutor(max_workers=max(1, jobs))
+    with sigterm_passed_on():
+        try:
+            futures = [
+                pool.submit(execute_run if kind == "run" else execute_job, *_submit_args(grid, kind, item, threads))
+                for kind, item in tasks
+            ]
+            bar = tqdm(total=len(futures), desc="sweep", unit="run", disable=not progress)
+            for future in as_completed(futures):
+                results.append(future.result())
+                bar.set_postfix_str(results[-1]["run_id"])
+                bar.update()
+            bar.close()
+        except KeyboardInterrupt:
+            pool.shutdown(wait=False, cancel_futures=True)  # no new run starts
+            print(f"\nmapl: the sweep stops; its {running()} runs under way stop at their iteration's end (Ctrl-C "
+                  "again: at once), and `mapl sweep` again goes on with every run from where it stopped",
+                  file=sys.stderr, flush=True)  # fmt: skip
+            wait([f for f in futures if not f.cancelled()])  # (wait() never counts a cancelled one as done)
+            raise
+        finally:
+            pool.shutdown(wait=True)
     return results
 
 

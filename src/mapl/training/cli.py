@@ -244,17 +244,34 @@ def run_train(args: argparse.Namespace) -> int:
     trainer = Trainer(run_dir, config, env, resume=args.resume)
     method = spec.build(trainer, config, args.resume, not args.no_progress)
     start = time.time()
+    first = trainer.next_iteration
     try:
-        method.start()
-        trainer.continue_method(method)
-        method.train(args.iterations, show_progress=not args.no_progress)
-        trainer.write_continuation(method)
+        with trainer.stop_signals.installed():
+            method.start()
+            trainer.continue_method(method)
+            method.train(args.iterations, show_progress=not args.no_progress)
+            trainer.write_continuation(method)
     finally:
         method.close()
     summary = summarize(run_dir, minutes=(time.time() - start) / 60)
     rd.write_summary(run_dir, summary)
     print(format_summary(summary))
-    return 0
+    left = args.iterations - (trainer.next_iteration - first)
+    if not trainer.stopping or left <= 0:  # a signal during the last iteration: the run ended as asked
+        return 0
+    print(stopped_note(trainer, run_dir, left), file=sys.stderr)
+    return trainer.stop_signals.exit_code
+
+
+def stopped_note(trainer, run_dir: Path, left: int) -> str:
+    """What a signal's stop left, and the command that goes on from there."""
+    done = trainer.next_iteration
+    where = f"after iteration {done - 1}" if done else "before the first PPO iteration"
+    if not trainer.folder.latest.is_file():
+        return f"mapl: {trainer.stop_signals.name}: stopped {where}, with no checkpoint to resume from"
+    how = "exactly" if trainer.folder.continuation.is_file() else "with every env starting a new episode"
+    return (f"mapl: {trainer.stop_signals.name}: stopped {where}; to go on {how} from there: "
+            f"mapl train --resume --out {run_dir} --iterations {left}")  # fmt: skip
 
 
 def native_bf16() -> bool | None:

@@ -8,7 +8,9 @@ iteration count, the progress bar and the metrics file carry on across calls.
 
 A run that stops at an iteration's end also leaves its continuation (``mapl.continuation``: the envs
 mid-episode, the generators, the method's own state), and ``--resume`` from that iteration goes on exactly as
-the run would have; without one (a run stopped mid-iteration) every env starts a new episode.
+the run would have; without one (a run killed mid-iteration) every env starts a new episode. A SIGINT or
+SIGTERM inside ``stop_signals.installed()`` makes such a stop of any run (``training.stopping``): ``train``
+returns before the next iteration, wrapping the policy's first action of each iteration to leave ``learn``.
 """
 
 from __future__ import annotations
@@ -42,6 +44,7 @@ from mapl.sim.locomotion import LocomotionEnv
 from mapl.training import run_dir as rd
 from mapl.training.checkpoints import load_into_runner, save_checkpoint
 from mapl.training.minibatches import gather_once
+from mapl.training.stopping import StopSignals
 
 # Policy inference during collection is a few small matmuls (identical results on 1 or 2 threads); a second
 # torch thread would only compete with MuJoCo's rollout threads for the two cores.
@@ -65,6 +68,10 @@ METRIC_FIELDS = (
     "value_loss",
     "explained_variance",  # of the critic's values for the rollout's returns, before the update
 )
+
+
+class _StopHere(Exception):
+    """Raised out of RSL-RL's ``learn`` at an iteration's start when a stop was asked for."""
 
 
 def seed_everything(seed: int) -> None:
@@ -176,11 +183,16 @@ class Trainer:
         self._learning = False
         self._updates = 0
         self._faults_at_iter_start = env.fault_count
+        #: SIGINT or SIGTERM asked the run to stop (``stop_signals.installed()``): ``train`` returns at the next
+        #: iteration's start, as if its budget ended there
+        self.stop_signals = StopSignals()
+        self._iteration_starts = self._spread = False
         self.progress: tqdm | None = None
         self._t0: float | None = None  # when this process's first PPO iteration started
         self._last_metrics: dict[str, float] = {}
         env.step_hooks.append(self._on_step)
         self._wrap_the_update()
+        self._wrap_the_act()
 
     @property
     def next_iteration(self) -> int:
@@ -199,9 +211,30 @@ class Trainer:
             fit["value_loss"] = float(losses.get("value", float("nan")))
             self._finish_iteration(self._learn_start + self._updates, fit)
             self._updates += 1
+            self._iteration_starts = True
             return losses
 
         self.runner.alg.update = update_then_finish
+
+    def _wrap_the_act(self) -> None:
+        """Leave ``learn`` at an iteration's first action when a stop was asked for: before the policy draws its
+        noise, so that the generators, the envs and the method stand where a budget ending here leaves them."""
+        act = self.runner.alg.act
+
+        def act_unless_stopping(obs):
+            if self._iteration_starts:
+                self._iteration_starts = False
+                # not right after learn() spread the episode lengths: a resume would spread them again
+                if self.stopping and self._learning and (self._updates or not self._spread):
+                    raise _StopHere
+            return act(obs)
+
+        self.runner.alg.act = act_unless_stopping
+
+    @property
+    def stopping(self) -> bool:
+        """A signal asked the run to stop: no more iterations, and no new scorer round."""
+        return self.stop_signals.received is not None
 
     # ---------------------------------------------------------------------------------------- resume
     def _resume(self) -> None:
@@ -245,8 +278,12 @@ class Trainer:
     def write_continuation(self, method: Any) -> None:
         """After training stopped at an iteration's end: the continuation of the latest checkpoint."""
         own = method.continuation()
-        if self.next_iteration == 0 or own is None:
+        if own is None or (self.next_iteration == 0 and not self.stopping):
             return
+        if self.next_iteration == 0:  # a signal during the method's start: a checkpoint of "iteration -1" to resume
+            self.runner.current_learning_iteration = -1
+            save_checkpoint(self.runner, self.folder.latest, self._checkpoint_info(0.0, 0))
+            self.runner.current_learning_iteration = 0
         parts = {"env": self.env.continuation(), "generators": generator_states(), "method": own}
         write_continuation(self.folder.continuation, self.next_iteration - 1, parts)
 
@@ -278,9 +315,10 @@ class Trainer:
             self.progress = None
 
     def train(self, num_iterations: int, show_progress: bool = True) -> dict[str, float]:
-        """Run ``num_iterations`` more PPO iterations; returns the last iteration's metrics."""
-        if num_iterations <= 0:
-            return {}
+        """Run ``num_iterations`` more PPO iterations, fewer when a signal asks the run to stop (``stopping``);
+        returns the last iteration's metrics."""
+        if num_iterations <= 0 or self.stopping:
+            return self._last_metrics if self.stopping else {}
         if self.progress is None:
             with self.progress_bar(self.next_iteration + num_iterations, show_progress):
                 return self.train(num_iterations)
@@ -291,16 +329,20 @@ class Trainer:
         first = self._t0 is None
         if first:
             self._t0 = time.time()
-        spread = first and not self.continued
+        spread = self._spread = first and (not self.continued or self.next_iteration == 0)  # (continued: stopped
+        # before the first iteration)
         log_path = self.folder.train_log
-        self._learning = True
+        self._learning = self._iteration_starts = True
         try:
             with log_path.open("a") as log, contextlib.redirect_stdout(log), torch_threads(COLLECTION_THREADS):
                 self.runner.learn(num_iterations, init_at_random_ep_len=spread)
+        except _StopHere:
+            if self._updates and self.runner.logger.writer is not None:  # the file learn() saves at its end
+                self.runner.save(str(self.run_dir / f"model_{self.runner.current_learning_iteration}.pt"))
         finally:
-            self._learning = False
+            self._learning = self._iteration_starts = False
         # Next call of learn() must not repeat the last iteration index (RSL-RL gotcha).
-        self.runner.current_learning_iteration += 1
+        self.runner.current_learning_iteration = self._learn_start + self._updates
         return self._last_metrics
 
     def _on_step(self, env: LocomotionEnv) -> None:
@@ -323,11 +365,7 @@ class Trainer:
             for key in (k for k in METRIC_FIELDS[3:] if k != "value_loss"):  # RSL-RL logs that one
                 writer.add_scalar(f"Metrics/{key}", means[key], iteration)
         self.runner.current_learning_iteration = iteration
-        info = {"wall_time_s": wall, "env_steps": env_steps}
-        if self.env.terrain is not None:  # the curriculum, so that --resume continues it
-            info["terrain_levels"] = torch.from_numpy(self.env.terrain_levels.copy())
-            info["terrain_cols"] = torch.from_numpy(self.env.terrain_cols.copy())
-        save_checkpoint(self.runner, self.folder.latest, info)
+        save_checkpoint(self.runner, self.folder.latest, self._checkpoint_info(wall, env_steps))
         self._last_metrics = row
         for hook in self.iteration_hooks:
             hook(iteration)
@@ -336,6 +374,13 @@ class Trainer:
         self.progress.n = done_iters
         self.progress.set_postfix(lin=f"{means['lin_vel_tracking']:.3f}", ang=f"{means['ang_vel_tracking']:.3f}")
         self.progress.refresh()
+
+    def _checkpoint_info(self, wall: float, env_steps: int) -> dict[str, Any]:
+        info: dict[str, Any] = {"wall_time_s": wall, "env_steps": env_steps}
+        if self.env.terrain is not None:  # the curriculum, so that --resume continues it
+            info["terrain_levels"] = torch.from_numpy(self.env.terrain_levels.copy())
+            info["terrain_cols"] = torch.from_numpy(self.env.terrain_cols.copy())
+        return info
 
     def _write_metrics_row(self, row: dict[str, Any]) -> None:
         path = self.folder.metrics
