@@ -28,3 +28,16 @@ def test_the_demo_trains_plots_summarises_and_continues(tmp_path, capsys):
     assert rows(run) == 1
     assert main(["demo", "--out", str(run), "--iterations", "2", *TOY]) == 0  # one more, resumed
     assert rows(run) == 2
+
+
+@pytest.mark.slow
+def test_a_demo_stopped_by_a_signal_in_its_initial_round_goes_on_when_run_again(tmp_path, monkeypatch, capsys):
+    from .test_stopping import signal_in_round
+
+    run = tmp_path / "demo"
+    signal_in_round(monkeypatch, -1)
+    assert main(["demo", "--out", str(run), "--iterations", "1", *TOY]) == 2
+    assert "the same mapl demo command goes on" in capsys.readouterr().err
+    monkeypatch.undo()
+    assert main(["demo", "--out", str(run), "--iterations", "1", *TOY]) == 0  # resumed from before iteration 0
+    assert rows(run) == 1

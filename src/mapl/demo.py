@@ -87,6 +87,8 @@ def _clips(main, args: argparse.Namespace, out: Path) -> dict[str, Path]:
 
 def _run(main, argv: list[str]) -> None:
     code = main(argv)
+    if code in (130, 143):  # mapl train stopped by Ctrl-C or SIGTERM at an iteration's end
+        raise MaplError("the demo stopped; the same mapl demo command goes on from where it stopped")
     if code:
         raise MaplError(f"'mapl {' '.join(argv[:1])}' failed (exit {code}); the demo stopped")
 
