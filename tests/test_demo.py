@@ -36,7 +36,7 @@ def test_a_demo_stopped_by_a_signal_in_its_initial_round_goes_on_when_run_again(
 
     run = tmp_path / "demo"
     signal_in_round(monkeypatch, -1)
-    assert main(["demo", "--out", str(run), "--iterations", "1", *TOY]) == 2
+    assert main(["demo", "--out", str(run), "--iterations", "1", *TOY]) == 143
     assert "the same mapl demo command goes on" in capsys.readouterr().err
     monkeypatch.undo()
     assert main(["demo", "--out", str(run), "--iterations", "1", *TOY]) == 0  # resumed from before iteration 0

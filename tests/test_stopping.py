@@ -120,12 +120,42 @@ def test_a_signal_stops_at_an_iteration_end_and_the_resume_is_the_run_that_never
     assert_same_run(whole, split)
 
 
+def test_a_resume_without_a_continuation_stopped_in_its_start_still_spreads_the_episodes_it_goes_on_with(
+    tmp_path, monkeypatch
+):
+    """Its envs all start new episodes together; the stop's continuation says their spread is still due."""
+    from mapl.methods.registry import ExpertMethod
+
+    whole, split = tmp_path / "whole", tmp_path / "split"
+    for run in (whole, split):
+        assert main(["train", "--iterations", "2", "--out", str(run), *EXPERT]) == 0
+        run.joinpath(*CONTINUATION).unlink()
+    assert main(["train", "--resume", "--iterations", "2", "--out", str(whole), "--no-progress"]) == 0
+    monkeypatch.setattr(ExpertMethod, "start", lambda self: os.kill(os.getpid(), signal.SIGTERM))
+    assert main(["train", "--resume", "--iterations", "2", "--out", str(split), "--no-progress"]) == 143
+    monkeypatch.undo()
+    assert main(["train", "--resume", "--iterations", "2", "--out", str(split), "--no-progress"]) == 0
+    assert_same_run(whole, split)
+
+
 def test_a_second_signal_stops_at_once(tmp_path, monkeypatch, capsys):
+    from mapl.training import stopping
+
+    monkeypatch.setattr(stopping, "REPEAT_S", 0.0)  # (the two arrive within microseconds here)
     run = tmp_path / "run"
     signal_after_iteration(monkeypatch, 1, signal.SIGINT, signal.SIGINT)
     assert main(["train", "--iterations", "4", "--out", str(run), *EXPERT]) == 130
     assert "mapl: interrupted" in capsys.readouterr().err
     assert not run.joinpath(*CONTINUATION).exists()
+
+
+def test_a_copy_of_the_signal_right_after_it_is_the_same_request(tmp_path, monkeypatch, capsys):
+    """A Ctrl-C reaches the whole process group, and a sweep passes it on to its runs too."""
+    run = tmp_path / "run"
+    signal_after_iteration(monkeypatch, 1, signal.SIGINT, signal.SIGINT, signal.SIGTERM)
+    assert main(["train", "--iterations", "4", "--out", str(run), *EXPERT]) == 130
+    assert "stopped after iteration 1; to go on exactly" in capsys.readouterr().err
+    assert run.joinpath(*CONTINUATION).is_file()
 
 
 def test_a_signal_during_the_initial_round_stops_before_the_first_iteration_and_resumes_exactly(

@@ -169,10 +169,15 @@ def test_two_sweeps_of_one_grid_merge_their_results_into_one_manifest(tmp_path):
     assert not list(grid.runs_dir.glob("*.tmp"))
 
 
-@pytest.mark.parametrize("how", ["ctrl-c", "sigterm"])
-def test_a_stopped_sweep_starts_no_new_run_and_its_runs_stop_at_an_iteration_end(tmp_path, how):
-    """Ctrl-C reaches the whole process group; a SIGTERM to the sweep alone is passed on to its runs. (The sweep is a
-    process group of its own here, so that the signal reaches nothing else.)"""
+@pytest.mark.parametrize(
+    ("signum", "group"),
+    [(signal.SIGINT, True), (signal.SIGTERM, False), (signal.SIGTERM, True), (signal.SIGINT, False)],
+    ids=["ctrl-c", "sigterm-to-the-sweep", "sigterm-to-the-group", "sigint-to-the-sweep"],
+)
+def test_a_stopped_sweep_starts_no_new_run_and_its_runs_stop_at_an_iteration_end(tmp_path, signum, group):
+    """A signal to the sweep alone is passed on to its runs; one to the whole group (a terminal's Ctrl-C, a cluster)
+    reaches them twice, which they take as one request. (The sweep is a process group of its own here, so that the
+    signal reaches nothing else.)"""
     grid = tmp_path / "grid.yaml"
     grid.write_text(yaml.safe_dump({
         "name": "stop", "iterations": 300, "common": [a for a in TINY_PPO if a != "--no-progress"],
@@ -187,9 +192,22 @@ def test_a_stopped_sweep_starts_no_new_run_and_its_runs_stop_at_an_iteration_end
     while completed_iterations(first) < 2 and completed_iterations(second) < 2 and time.monotonic() < deadline:
         time.sleep(0.05)
     started, waiting = (first, second) if completed_iterations(first) >= 2 else (second, first)
-    os.killpg(proc.pid, signal.SIGINT) if how == "ctrl-c" else proc.send_signal(signal.SIGTERM)
+    os.killpg(proc.pid, signum) if group else proc.send_signal(signum)
     err = proc.communicate(timeout=120)[1]
     assert proc.returncode == 130 and "the sweep stops" in err and "Traceback" not in err, err
     assert (started / "checkpoints" / "continuation.pt").is_file()  # stopped at an iteration's end
     assert 2 <= completed_iterations(started) < 300 and completed_iterations(waiting) == 0
     assert "stopped after iteration" in (started / "sweep.log").read_text()
+
+
+def test_once_the_sweep_stops_no_child_process_starts(tmp_path):
+    """Not even the evaluation of a run whose training ended with its last iteration as the signal came."""
+    from mapl.sweep.children import run_child, stop_children, stops_passed_on
+
+    with (tmp_path / "log").open("w") as log:
+        with stops_passed_on():
+            assert run_child([sys.executable, "-c", "pass"], log) == 0
+            stop_children(signal.SIGTERM)
+            assert run_child([sys.executable, "-c", "raise SystemExit(3)"], log) is None
+        with stops_passed_on():  # a new sweep in the same process starts them again
+            assert run_child([sys.executable, "-c", "raise SystemExit(3)"], log) == 3

@@ -4,9 +4,10 @@ A checkpoint holds the networks and the optimiser; a continuation holds the rest
 iteration's end: the envs mid-episode (physics state, commands, counters, the last observations), the random
 generators (torch's, numpy's, Python's, the env's and a method's own) and a method's per-env history (MAPL's
 partly recorded trajectories and the potential of each env's last state). A run that stops at an iteration's end
-(its ``--iterations`` done) writes one, and ``--resume`` from it gives the run that never stopped, bit for bit
-(``tests/test_continuation.py``; the envs on both physics backends). A run stopped mid-iteration (Ctrl-C, a kill)
-leaves none for its last checkpoint and resumes as before: every env reset, episode lengths spread again.
+(its ``--iterations`` done, or a first Ctrl-C or SIGTERM: ``mapl.training.stopping``) writes one, and ``--resume``
+from it gives the run that never stopped, bit for bit (``tests/test_continuation.py``, ``tests/test_stopping.py``;
+the envs on both physics backends). A run killed mid-iteration (a second signal, SIGKILL, a crash) leaves none for
+its last checkpoint and resumes as before: every env reset, episode lengths spread again.
 
 Saved with ``torch.save`` and read with ``torch.load(weights_only=True)``: tensors and plain containers only.
 Arrays are carried as CPU tensors and copied back into the arrays they came from, so arrays that alias each

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import sys
 import time
 from pathlib import Path
 
@@ -54,7 +55,10 @@ def run_demo(args: argparse.Namespace) -> int:
     started_before = RunFolder(out).latest.is_file()  # a run stopped by a signal may have a checkpoint and no rows
     done = len(_metrics(out)) if started_before else 0
     if done < args.iterations:
-        _run(main, _train_args(args, out, resume=started_before, iterations=args.iterations - done))
+        code = _run(main, _train_args(args, out, resume=started_before, iterations=args.iterations - done))
+        if code:  # stopped by Ctrl-C or SIGTERM at an iteration's end
+            print("mapl: the demo stopped; the same mapl demo command goes on from where it stopped", file=sys.stderr)
+            return code
     curve = out / "learning_curve.png"
     _run(main, ["plot", str(out), "--metric", "lin_vel_tracking", "--x", "env_steps", "--out", str(curve)])
     clips = {} if args.no_video else _clips(main, args, out)
@@ -85,12 +89,12 @@ def _clips(main, args: argparse.Namespace, out: Path) -> dict[str, Path]:
     return clips
 
 
-def _run(main, argv: list[str]) -> None:
+def _run(main, argv: list[str]) -> int:
+    """0, or the status of a command a signal stopped (130, 143); any other failure is raised."""
     code = main(argv)
-    if code in (130, 143):  # mapl train stopped by Ctrl-C or SIGTERM at an iteration's end
-        raise MaplError("the demo stopped; the same mapl demo command goes on from where it stopped")
-    if code:
+    if code and code not in (130, 143):
         raise MaplError(f"'mapl {' '.join(argv[:1])}' failed (exit {code}); the demo stopped")
+    return code
 
 
 def _metrics(run: Path) -> list[dict[str, str]]:

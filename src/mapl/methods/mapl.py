@@ -170,8 +170,9 @@ class MaplLoop:
                 metrics = trainer.train(stop - trainer.next_iteration) or metrics  # PPO on the installed reward
                 if self._pending is not None and trainer.next_iteration >= self._pending.install_at:
                     self._install_pending()
-                if trainer.next_iteration < end and not trainer.stopping:  # a round after the last iteration
-                    self._round_if_due()  # waits for a resume to use it
+                # a round after the last iteration (or a signal's stop) waits for a resume to use it
+                if trainer.next_iteration < end and not trainer.stopping:
+                    self._round_if_due()
             # a fit still in the background: saved and installed, for what comes next (earlier than a run that had
             # not stopped here would install it, so this stop has no exact continuation)
             self._cut_short = self._pending is not None
@@ -210,7 +211,7 @@ class MaplLoop:
             self.buffer.save(self.run_dir / BUFFER_FILE)
 
     def _save_buffer_now_and_then(self, iteration: int) -> None:
-        """Every few iterations too (10-40 ms): a run killed outright (SIGKILL, a cluster's SIGTERM) then resumes
+        """Every few iterations too (10-40 ms): a run killed outright (SIGKILL, a crash) then resumes
         a buffer at most that old."""
         if (iteration + 1) % BUFFER_SAVE_EVERY == 0:
             self.buffer.save(self.run_dir / BUFFER_FILE)

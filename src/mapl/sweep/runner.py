@@ -23,7 +23,7 @@ from typing import Any
 
 from mapl.errors import ConfigError, MaplError
 from mapl.run_folder import RunFolder, write_atomic
-from mapl.sweep.children import run_child, running, sigterm_passed_on
+from mapl.sweep.children import run_child, running, stops_passed_on
 from mapl.sweep.grid import Grid, RunSpec
 
 MAPL = [sys.executable, "-m", "mapl.cli"]
@@ -92,6 +92,9 @@ def execute_run(spec_dict: dict, run_dir: str, iterations: int, threads: int, ev
             log.write(f"\n$ {shlex.join(cmd)}\n")
             log.flush()
             rc = run_child(cmd, log, env={**os.environ, **env})
+            if rc is None:  # the sweep stopped before this command
+                result.update(status="stopped")
+                break
             if rc != 0:
                 result.update(status="failed", returncode=rc, error=_tail(path / "sweep.log"))
                 break
@@ -125,6 +128,8 @@ def execute_job(name: str, job: dict[str, Any], runs_dir: str) -> dict[str, Any]
         log.flush()
         rc = run_child(cmd, log)
     result = {"run_id": f"job:{name}", "commands": [user_command(cmd)], "wall_s": round(time.time() - start, 1)}
+    if rc is None:
+        return {**result, "status": "stopped"}
     if rc != 0:
         return {**result, "status": "failed", "returncode": rc, "error": _tail(out / "sweep.log")}
     return {**result, "status": "done"}
@@ -164,12 +169,12 @@ def _run_local(grid: Grid, tasks, jobs: int, threads: int, progress: bool) -> li
 
     results = []
     pool = ThreadPoolExecutor(max_workers=max(1, jobs))
-    with sigterm_passed_on():
+    futures = []
+    with stops_passed_on():
         try:
-            futures = [
-                pool.submit(execute_run if kind == "run" else execute_job, *_submit_args(grid, kind, item, threads))
-                for kind, item in tasks
-            ]
+            for kind, item in tasks:
+                run = execute_run if kind == "run" else execute_job
+                futures.append(pool.submit(run, *_submit_args(grid, kind, item, threads)))
             bar = tqdm(total=len(futures), desc="sweep", unit="run", disable=not progress)
             for future in as_completed(futures):
                 results.append(future.result())
@@ -178,9 +183,9 @@ def _run_local(grid: Grid, tasks, jobs: int, threads: int, progress: bool) -> li
             bar.close()
         except KeyboardInterrupt:
             pool.shutdown(wait=False, cancel_futures=True)  # no new run starts
-            print(f"\nmapl: the sweep stops; its {running()} runs under way stop at their iteration's end (Ctrl-C "
-                  "again: at once), and `mapl sweep` again goes on with every run from where it stopped",
-                  file=sys.stderr, flush=True)  # fmt: skip
+            print(f"\nmapl: the sweep stops: no new run starts, and its {running()} processes under way finish first "
+                  "(mapl train at its iteration's end; Ctrl-C again: at once). `mapl sweep` again goes on with every "
+                  "run from where it stopped", file=sys.stderr, flush=True)  # fmt: skip
             wait([f for f in futures if not f.cancelled()])  # (wait() never counts a cancelled one as done)
             raise
         finally:

@@ -7,7 +7,7 @@ import json
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from mapl.arg_types import non_negative_int, positive_int
 from mapl.config.loader import SECTIONS
@@ -20,6 +20,9 @@ from mapl.help_format import DefaultsHelpFormatter
 from mapl.methods.registry import METHODS
 from mapl.run_folder import RunFolder
 from mapl.sim.config import BACKENDS, TERRAINS
+
+if TYPE_CHECKING:  # torch and the simulator load only when a command needs them
+    from mapl.training.trainer import Trainer
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -263,7 +266,7 @@ def run_train(args: argparse.Namespace) -> int:
     return trainer.stop_signals.exit_code
 
 
-def stopped_note(trainer, run_dir: Path, left: int) -> str:
+def stopped_note(trainer: Trainer, run_dir: Path, left: int) -> str:
     """What a signal's stop left, and the command that goes on from there."""
     done = trainer.next_iteration
     where = f"after iteration {done - 1}" if done else "before the first PPO iteration"

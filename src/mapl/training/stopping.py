@@ -8,12 +8,17 @@ arrives between them (a scorer round under way is finished first). A second one 
 from __future__ import annotations
 
 import contextlib
+import os
 import signal
-import sys
 import threading
+import time
 from collections.abc import Iterator
+from types import FrameType
 
 SIGNALS = (signal.SIGINT, signal.SIGTERM)
+#: a signal this soon after the last is a copy of it, not a second request: a Ctrl-C reaches the whole process group
+#: and ``mapl sweep`` passes it on to its runs as well, and a cluster may signal the group and every process
+REPEAT_S = 0.5
 
 
 class StopSignals:
@@ -21,6 +26,7 @@ class StopSignals:
 
     def __init__(self) -> None:
         self.received: int | None = None
+        self._last = 0.0
 
     @property
     def name(self) -> str:
@@ -31,12 +37,17 @@ class StopSignals:
         """The shell's status for a process a signal ended: 130 for SIGINT, 143 for SIGTERM."""
         return 128 + int(self.received or 0)
 
-    def _handle(self, signum: int, frame) -> None:
+    def _handle(self, signum: int, frame: FrameType | None) -> None:
+        now, last = time.monotonic(), self._last
+        if self.received is not None and now - last < REPEAT_S:
+            return
+        self._last = now
         if self.received is not None:
             raise KeyboardInterrupt
         self.received = signum
-        print(f"\nmapl: {signal.Signals(signum).name}: stopping at the end of this iteration, so that --resume "
-              "goes on exactly from there (send it again to stop at once)", file=sys.stderr, flush=True)  # fmt: skip
+        # os.write, not print: a handler that interrupts a write to stderr (a progress bar's) cannot print again
+        os.write(2, f"\nmapl: {signal.Signals(signum).name}: stopping at the end of this iteration (send it again "
+                    "to stop at once)\n".encode())  # fmt: skip
 
     @contextlib.contextmanager
     def installed(self) -> Iterator[StopSignals]:

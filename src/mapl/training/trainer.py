@@ -18,6 +18,7 @@ from __future__ import annotations
 import contextlib
 import copy
 import csv
+import io
 import random
 import time
 from collections.abc import Callable, Iterator
@@ -33,11 +34,12 @@ from mapl.config.run import RunConfig
 from mapl.continuation import (
     generator_states,
     read_continuation,
+    restored,
     set_generator_states,
     write_continuation,
 )
 from mapl.errors import MaplError
-from mapl.run_folder import RunFolder
+from mapl.run_folder import RunFolder, write_atomic
 from mapl.scoring.train import torch_threads
 from mapl.sim.arrays import as_float
 from mapl.sim.locomotion import LocomotionEnv
@@ -175,9 +177,8 @@ class Trainer:
         self.start_iteration = 0
         self.wall_time_offset = 0.0
         self.env_steps_offset = 0
-        #: the continuation a resume read, and whether ``continue_method`` has put the run back as it was
+        #: the continuation a resume read (``continue_method`` puts the run back as it was)
         self.continuation: dict[str, Any] | None = None
-        self.continued = False
         if resume:
             self._resume()
         self._learning = False
@@ -187,6 +188,9 @@ class Trainer:
         #: iteration's start, as if its budget ended there
         self.stop_signals = StopSignals()
         self._iteration_starts = self._spread = False
+        # the envs' episodes all started together (a new run, or a resume without a continuation): the next learn()
+        # spreads their lengths as RSL-RL does, or every env times out at the same step
+        self._spread_due = True
         self.progress: tqdm | None = None
         self._t0: float | None = None  # when this process's first PPO iteration started
         self._last_metrics: dict[str, float] = {}
@@ -268,11 +272,12 @@ class Trainer:
             self.env.continue_from(self.continuation["env"])
             method.continue_from(self.continuation["method"])
             set_generator_states(self.continuation["generators"])
+            trainer = self.continuation.get("trainer", {})  # (not in the first continuations: no spread was due)
+            self._spread_due = bool(restored(True, trainer.get("spread_due", False), "trainer.spread_due"))
         except (MaplError, KeyError, TypeError, ValueError, RuntimeError, OverflowError, AttributeError) as exc:
             raise MaplError(f"{self.folder.continuation} does not fit this run ({exc}); delete it to resume with "
                             "every env starting a new episode") from None  # fmt: skip
         self.folder.continuation.unlink(missing_ok=True)
-        self.continued = True
         self._faults_at_iter_start = self.env.fault_count
 
     def write_continuation(self, method: Any) -> None:
@@ -284,7 +289,8 @@ class Trainer:
             self.runner.current_learning_iteration = -1
             save_checkpoint(self.runner, self.folder.latest, self._checkpoint_info(0.0, 0))
             self.runner.current_learning_iteration = 0
-        parts = {"env": self.env.continuation(), "generators": generator_states(), "method": own}
+        parts = {"env": self.env.continuation(), "generators": generator_states(), "method": own,
+                 "trainer": {"spread_due": self._spread_due}}  # fmt: skip
         write_continuation(self.folder.continuation, self.next_iteration - 1, parts)
 
     def _truncate_metrics(self, last_iteration: int) -> None:
@@ -296,10 +302,11 @@ class Trainer:
             rows = [r for r in reader if int(r["iteration"]) <= last_iteration]
         # columns this version does not write (a newer mapl's) stay, after ours, empty in the rows appended next
         extra = [c for c in reader.fieldnames or () if c not in METRIC_FIELDS]
-        with path.open("w", newline="") as fh:
-            writer = csv.DictWriter(fh, fieldnames=[*METRIC_FIELDS, *extra])
-            writer.writeheader()
-            writer.writerows(rows)
+        text = io.StringIO(newline="")
+        writer = csv.DictWriter(text, fieldnames=[*METRIC_FIELDS, *extra])
+        writer.writeheader()
+        writer.writerows(rows)
+        write_atomic(path, text.getvalue())  # a signal or crash meanwhile leaves the old rows, not half of them
         self._metric_columns = [*METRIC_FIELDS, *extra]
 
     # ---------------------------------------------------------------------------------------- loop
@@ -324,13 +331,9 @@ class Trainer:
                 return self.train(num_iterations)
         self._learn_start = self.next_iteration
         self._updates = 0
-        # the first learn() of a process, fresh or resumed without a continuation, meets episodes that all started
-        # together: spread their lengths as RSL-RL does, or every env times out at the same step
-        first = self._t0 is None
-        if first:
+        if self._t0 is None:
             self._t0 = time.time()
-        spread = self._spread = first and (not self.continued or self.next_iteration == 0)  # (continued: stopped
-        # before the first iteration)
+        spread, self._spread, self._spread_due = self._spread_due, self._spread_due, False
         log_path = self.folder.train_log
         self._learning = self._iteration_starts = True
         try:
