@@ -84,7 +84,7 @@ def assert_same_run(whole, split) -> None:
     [
         (EXPERT, 4, lambda mp: signal_after_iteration(mp, 1, signal.SIGTERM), 1),
         (EXPERT, 4, lambda mp: signal_at_step(mp, 12, signal.SIGINT), 1),  # in iteration 1 (8 steps each)
-        (EXPERT, 4, lambda mp: signal_at_learn_start(mp, 1), 0),  # after the spread of episode lengths: one more
+        (EXPERT, 4, lambda mp: signal_at_learn_start(mp, 1), -1),  # after the spread of the episodes' lengths
         # rounds after iterations 1 and 3: a stop in iteration 1 leaves its round to the resume ...
         (TINY, 5, lambda mp: signal_after_iteration(mp, 1, signal.SIGTERM), 1),
         (TINY, 5, lambda mp: signal_after_iteration(mp, 2, signal.SIGINT), 2),  # ... one in iteration 2 is mid-block
@@ -111,9 +111,11 @@ def test_a_signal_stops_at_an_iteration_end_and_the_resume_is_the_run_that_never
     monkeypatch.undo()
     left = iterations - stopped_after - 1
     err = capsys.readouterr().err
-    assert code in (130, 143) and f"stopped after iteration {stopped_after}; to go on exactly" in err
+    where = f"after iteration {stopped_after}" if stopped_after >= 0 else "before the first PPO iteration"
+    assert code in (130, 143) and f"stopped {where}; to go on exactly" in err
     assert f"--iterations {left}" in err and "Traceback" not in err
-    assert split.joinpath(*CONTINUATION).is_file() and len(metrics_but_the_clock(split)) == stopped_after + 1
+    rows = metrics_but_the_clock(split) if (split / "metrics.csv").is_file() else []
+    assert split.joinpath(*CONTINUATION).is_file() and len(rows) == stopped_after + 1
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # the handlers are put back
     assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
     assert main(["train", "--resume", "--iterations", str(left), "--out", str(split), "--no-progress"]) == 0
@@ -138,10 +140,7 @@ def test_a_resume_without_a_continuation_stopped_in_its_start_still_spreads_the_
     assert_same_run(whole, split)
 
 
-def test_a_second_signal_stops_at_once(tmp_path, monkeypatch, capsys):
-    from mapl.training import stopping
-
-    monkeypatch.setattr(stopping, "REPEAT_S", 0.0)  # (the two arrive within microseconds here)
+def test_a_second_ctrl_c_stops_at_once(tmp_path, monkeypatch, capsys):
     run = tmp_path / "run"
     signal_after_iteration(monkeypatch, 1, signal.SIGINT, signal.SIGINT)
     assert main(["train", "--iterations", "4", "--out", str(run), *EXPERT]) == 130
@@ -149,11 +148,11 @@ def test_a_second_signal_stops_at_once(tmp_path, monkeypatch, capsys):
     assert not run.joinpath(*CONTINUATION).exists()
 
 
-def test_a_copy_of_the_signal_right_after_it_is_the_same_request(tmp_path, monkeypatch, capsys):
-    """A Ctrl-C reaches the whole process group, and a sweep passes it on to its runs too."""
+def test_more_sigterms_after_a_stop_request_change_nothing(tmp_path, monkeypatch, capsys):
+    """A cluster may signal the process group and every process, and a sweep passes its signal on too."""
     run = tmp_path / "run"
-    signal_after_iteration(monkeypatch, 1, signal.SIGINT, signal.SIGINT, signal.SIGTERM)
-    assert main(["train", "--iterations", "4", "--out", str(run), *EXPERT]) == 130
+    signal_after_iteration(monkeypatch, 1, signal.SIGTERM, signal.SIGTERM, signal.SIGTERM)
+    assert main(["train", "--iterations", "4", "--out", str(run), *EXPERT]) == 143
     assert "stopped after iteration 1; to go on exactly" in capsys.readouterr().err
     assert run.joinpath(*CONTINUATION).is_file()
 

@@ -169,15 +169,26 @@ def test_two_sweeps_of_one_grid_merge_their_results_into_one_manifest(tmp_path):
     assert not list(grid.runs_dir.glob("*.tmp"))
 
 
+def signal_every_process(sweep: subprocess.Popen, signum: int) -> None:
+    """As a cluster's scancel does: the sweep and each of its children, one signal each."""
+    children = subprocess.run(["pgrep", "-P", str(sweep.pid)], capture_output=True, text=True).stdout.split()
+    sweep.send_signal(signum)
+    for pid in children:
+        os.kill(int(pid), signum)
+
+
 @pytest.mark.parametrize(
-    ("signum", "group"),
-    [(signal.SIGINT, True), (signal.SIGTERM, False), (signal.SIGTERM, True), (signal.SIGINT, False)],
-    ids=["ctrl-c", "sigterm-to-the-sweep", "sigterm-to-the-group", "sigint-to-the-sweep"],
+    "how",
+    [
+        lambda p: os.killpg(p.pid, signal.SIGINT),  # a terminal's Ctrl-C: the sweep's process group
+        lambda p: p.send_signal(signal.SIGTERM),
+        lambda p: os.killpg(p.pid, signal.SIGTERM),
+        lambda p: signal_every_process(p, signal.SIGTERM),  # the run then gets the sweep's SIGTERM as well
+    ],
+    ids=["ctrl-c", "sigterm-to-the-sweep", "sigterm-to-the-group", "sigterm-to-every-process"],
 )
-def test_a_stopped_sweep_starts_no_new_run_and_its_runs_stop_at_an_iteration_end(tmp_path, signum, group):
-    """A signal to the sweep alone is passed on to its runs; one to the whole group (a terminal's Ctrl-C, a cluster)
-    reaches them twice, which they take as one request. (The sweep is a process group of its own here, so that the
-    signal reaches nothing else.)"""
+def test_a_stopped_sweep_starts_no_new_run_and_its_runs_stop_at_an_iteration_end(tmp_path, how):
+    """(The sweep is a process group of its own here, so that the signal reaches nothing else.)"""
     grid = tmp_path / "grid.yaml"
     grid.write_text(yaml.safe_dump({
         "name": "stop", "iterations": 300, "common": [a for a in TINY_PPO if a != "--no-progress"],
@@ -192,12 +203,14 @@ def test_a_stopped_sweep_starts_no_new_run_and_its_runs_stop_at_an_iteration_end
     while completed_iterations(first) < 2 and completed_iterations(second) < 2 and time.monotonic() < deadline:
         time.sleep(0.05)
     started, waiting = (first, second) if completed_iterations(first) >= 2 else (second, first)
-    os.killpg(proc.pid, signum) if group else proc.send_signal(signum)
+    how(proc)
     err = proc.communicate(timeout=120)[1]
     assert proc.returncode == 130 and "the sweep stops" in err and "Traceback" not in err, err
     assert (started / "checkpoints" / "continuation.pt").is_file()  # stopped at an iteration's end
     assert 2 <= completed_iterations(started) < 300 and completed_iterations(waiting) == 0
-    assert "stopped after iteration" in (started / "sweep.log").read_text()
+    assert "SIGTERM: stopped after iteration" in (started / "sweep.log").read_text()
+    manifest = {r["run_id"]: r for r in json.loads((runs / "sweep.json").read_text())["runs"]}
+    assert manifest[f"plane/expert/{started.name}"]["status"] == "stopped"
 
 
 def test_once_the_sweep_stops_no_child_process_starts(tmp_path):

@@ -55,7 +55,8 @@ def run_demo(args: argparse.Namespace) -> int:
     started_before = RunFolder(out).latest.is_file()  # a run stopped by a signal may have a checkpoint and no rows
     done = len(_metrics(out)) if started_before else 0
     if done < args.iterations:
-        code = _run(main, _train_args(args, out, resume=started_before, iterations=args.iterations - done))
+        code = _run(main, _train_args(args, out, resume=started_before, iterations=args.iterations - done),
+                    may_stop=True)  # fmt: skip
         if code:  # stopped by Ctrl-C or SIGTERM at an iteration's end
             print("mapl: the demo stopped; the same mapl demo command goes on from where it stopped", file=sys.stderr)
             return code
@@ -89,10 +90,11 @@ def _clips(main, args: argparse.Namespace, out: Path) -> dict[str, Path]:
     return clips
 
 
-def _run(main, argv: list[str]) -> int:
-    """0, or the status of a command a signal stopped (130, 143); any other failure is raised."""
+def _run(main, argv: list[str], may_stop: bool = False) -> int:
+    """0, or (``may_stop``: mapl train) the status of a command a signal stopped at an iteration's end (130,
+    143); any other failure is raised."""
     code = main(argv)
-    if code and code not in (130, 143):
+    if code and not (may_stop and code in (130, 143)):
         raise MaplError(f"'mapl {' '.join(argv[:1])}' failed (exit {code}); the demo stopped")
     return code
 

@@ -12,7 +12,7 @@ from mapl.arg_types import non_negative_int, positive_int
 from mapl.errors import ConfigError
 from mapl.files import check_output_file
 from mapl.help_format import DefaultsHelpFormatter
-from mapl.run_folder import RunFolder
+from mapl.run_folder import RunFolder, write_atomic
 from mapl.sim.config import BACKENDS
 
 
@@ -131,7 +131,7 @@ def run_eval(args: argparse.Namespace) -> int:
         result["levels"] = terrain_level_success(level_env, level_policy, levels, steps)
         result["level_seconds"] = args.level_seconds
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(result, indent=2))
+    write_atomic(out, json.dumps(result, indent=2))  # a kill meanwhile (a stopped sweep) leaves no half of it
     print(format_table(result))
     print(f"written to {out}")
     return 0

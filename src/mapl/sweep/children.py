@@ -1,9 +1,10 @@
 """The sweep's child processes (``mapl train``, ``mapl eval``): run, kept track of, and asked to stop.
 
-Each ``mapl train`` stops at an iteration's end on its first SIGINT or SIGTERM (``mapl.training.stopping``), so a
-stopped sweep leaves runs that ``mapl sweep`` continues exactly. The sweep passes either signal on to its children
-(a terminal's Ctrl-C reaches them anyway: a run takes a copy that soon after as the same request) and starts no
-new one afterwards.
+Each child runs in a session of its own, so a terminal's Ctrl-C reaches the sweep alone, and the sweep says what
+its children get: on the first SIGINT or SIGTERM a SIGTERM, on which ``mapl train`` stops at its iteration's end
+(``mapl.training.stopping``; an evaluation is stopped and redone by the next sweep), and no child starts from then
+on; on a second one a SIGINT, which stops them at once. A cluster that signals every process gives a child a
+SIGTERM of its own as well, which changes nothing.
 """
 
 from __future__ import annotations
@@ -28,13 +29,18 @@ def run_child(cmd: list[str], log: IO, env: dict[str, str] | None = None) -> int
     with _lock:
         if _stopping.is_set():
             return None
-        proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env)
+        proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env, start_new_session=True)
         _running.add(proc)
     try:
         return proc.wait()
     finally:
         with _lock:
             _running.discard(proc)
+
+
+def stopping() -> bool:
+    """Whether the sweep was asked to stop: no child starts any more."""
+    return _stopping.is_set()
 
 
 def running() -> int:
@@ -44,7 +50,7 @@ def running() -> int:
 
 
 def stop_children(signum: int) -> None:
-    """Start no child from now on, and pass ``signum`` on to those under way."""
+    """Start no child from now on, and send ``signum`` to those under way."""
     with _lock:
         _stopping.set()
         for proc in _running:
@@ -54,11 +60,14 @@ def stop_children(signum: int) -> None:
 
 @contextlib.contextmanager
 def stops_passed_on() -> Iterator[None]:
-    """Inside the block SIGINT and SIGTERM go on to every child and stop the sweep (as a KeyboardInterrupt in the
-    main thread); main thread only."""
+    """Inside the block the first SIGINT or SIGTERM stops the children at their iteration's end and the sweep (as a
+    KeyboardInterrupt in the main thread), a second one stops the children at once; main thread only."""
 
     def handle(signum: int, frame: FrameType | None) -> None:
-        stop_children(signum)
+        if stopping():
+            stop_children(signal.SIGINT)
+            return
+        stop_children(signal.SIGTERM)
         raise KeyboardInterrupt
 
     if threading.current_thread() is not threading.main_thread():

@@ -23,10 +23,11 @@ from typing import Any
 
 from mapl.errors import ConfigError, MaplError
 from mapl.run_folder import RunFolder, write_atomic
-from mapl.sweep.children import run_child, running, stops_passed_on
+from mapl.sweep.children import run_child, running, stopping, stops_passed_on
 from mapl.sweep.grid import Grid, RunSpec
 
 MAPL = [sys.executable, "-m", "mapl.cli"]
+STOPPED = (130, 143)  # a child that a signal stopped (mapl train at an iteration's end)
 SWEEP_FILE = "sweep.json"
 
 
@@ -72,11 +73,21 @@ def eval_command(run_dir: Path, ev: dict[str, Any]) -> list[str]:
     return cmd
 
 
+class SweepStopped(KeyboardInterrupt):
+    """A sweep that a signal stopped, with the results of the runs that ended (``sweep.json`` keeps them)."""
+
+    def __init__(self, results: list[dict[str, Any]]) -> None:
+        super().__init__()
+        self.results = results
+
+
 def execute_run(spec_dict: dict, run_dir: str, iterations: int, threads: int, ev: dict | None) -> dict[str, Any]:
     """Bring one run to 'done' (train, resume and/or evaluate); its output goes to RUN/sweep.log.
 
     A plain function of plain arguments, so that a Ray worker can run it as well as a local thread."""
     spec, path = RunSpec(**{**spec_dict, "args": tuple(spec_dict["args"])}), Path(run_dir)
+    if stopping():  # a queued run of a sweep that stops: nothing written
+        return {"run_id": spec.run_id, "status": "stopped"}
     start = time.time()
     status = run_status(path, iterations, ev is not None)
     commands = []
@@ -92,7 +103,7 @@ def execute_run(spec_dict: dict, run_dir: str, iterations: int, threads: int, ev
             log.write(f"\n$ {shlex.join(cmd)}\n")
             log.flush()
             rc = run_child(cmd, log, env={**os.environ, **env})
-            if rc is None:  # the sweep stopped before this command
+            if rc is None or (stopping() and rc in STOPPED):  # stopped before this command, or by the sweep's stop
                 result.update(status="stopped")
                 break
             if rc != 0:
@@ -128,7 +139,7 @@ def execute_job(name: str, job: dict[str, Any], runs_dir: str) -> dict[str, Any]
         log.flush()
         rc = run_child(cmd, log)
     result = {"run_id": f"job:{name}", "commands": [user_command(cmd)], "wall_s": round(time.time() - start, 1)}
-    if rc is None:
+    if rc is None or (stopping() and rc in STOPPED):
         return {**result, "status": "stopped"}
     if rc != 0:
         return {**result, "status": "failed", "returncode": rc, "error": _tail(out / "sweep.log")}
@@ -152,7 +163,11 @@ def run_grid(
     if ray_address:
         results = _run_ray(grid, tasks, threads, ray_address, progress)
     else:
-        results = _run_local(grid, tasks, jobs, threads, progress)
+        try:
+            results = _run_local(grid, tasks, jobs, threads, progress)
+        except SweepStopped as stop:
+            _write_manifest(grid, runs, stop.results, command)
+            raise
     _write_manifest(grid, runs, results, command)
     return results
 
@@ -183,11 +198,13 @@ def _run_local(grid: Grid, tasks, jobs: int, threads: int, progress: bool) -> li
             bar.close()
         except KeyboardInterrupt:
             pool.shutdown(wait=False, cancel_futures=True)  # no new run starts
-            print(f"\nmapl: the sweep stops: no new run starts, and its {running()} processes under way finish first "
-                  "(mapl train at its iteration's end; Ctrl-C again: at once). `mapl sweep` again goes on with every "
-                  "run from where it stopped", file=sys.stderr, flush=True)  # fmt: skip
+            print(f"\nmapl: the sweep stops: no new run starts, and its {running()} processes under way are asked to "
+                  "stop (mapl train at its iteration's end, an evaluation at once; Ctrl-C again: everything at once). "
+                  "`mapl sweep` again goes on with every run from where it stopped",
+                  file=sys.stderr, flush=True)  # fmt: skip
             wait([f for f in futures if not f.cancelled()])  # (wait() never counts a cancelled one as done)
-            raise
+            done = [f.result() for f in futures if f.done() and not f.cancelled() and f.exception() is None]
+            raise SweepStopped(done) from None
         finally:
             pool.shutdown(wait=True)
     return results

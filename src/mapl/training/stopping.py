@@ -1,8 +1,10 @@
 """Stopping a run at an iteration's end when asked by a signal, so that it leaves an exact continuation.
 
-The first SIGINT (Ctrl-C) or SIGTERM (a cluster's preemption or time limit) is noted, and the run stops where
-an ``--iterations`` budget could have ended: after the PPO iteration under way, or before the next one when it
-arrives between them (a scorer round under way is finished first). A second one stops at once, as before.
+A SIGINT (Ctrl-C) or SIGTERM (a cluster's preemption or time limit, ``mapl sweep`` passing a stop on) is noted,
+and the run stops where an ``--iterations`` budget could have ended: after the PPO iteration under way, or before
+the next one when it arrives between them (a scorer round under way is finished first). Asking again with SIGTERM
+changes nothing (a cluster may signal the process group and every process, and a sweep passes the signal on too);
+a SIGINT after the request stops at once, as a lone Ctrl-C used to.
 """
 
 from __future__ import annotations
@@ -11,14 +13,10 @@ import contextlib
 import os
 import signal
 import threading
-import time
 from collections.abc import Iterator
 from types import FrameType
 
 SIGNALS = (signal.SIGINT, signal.SIGTERM)
-#: a signal this soon after the last is a copy of it, not a second request: a Ctrl-C reaches the whole process group
-#: and ``mapl sweep`` passes it on to its runs as well, and a cluster may signal the group and every process
-REPEAT_S = 0.5
 
 
 class StopSignals:
@@ -26,7 +24,6 @@ class StopSignals:
 
     def __init__(self) -> None:
         self.received: int | None = None
-        self._last = 0.0
 
     @property
     def name(self) -> str:
@@ -38,16 +35,15 @@ class StopSignals:
         return 128 + int(self.received or 0)
 
     def _handle(self, signum: int, frame: FrameType | None) -> None:
-        now, last = time.monotonic(), self._last
-        if self.received is not None and now - last < REPEAT_S:
-            return
-        self._last = now
         if self.received is not None:
-            raise KeyboardInterrupt
+            if signum == signal.SIGINT:
+                raise KeyboardInterrupt
+            return
         self.received = signum
         # os.write, not print: a handler that interrupts a write to stderr (a progress bar's) cannot print again
-        os.write(2, f"\nmapl: {signal.Signals(signum).name}: stopping at the end of this iteration (send it again "
-                    "to stop at once)\n".encode())  # fmt: skip
+        with contextlib.suppress(OSError):
+            os.write(2, f"\nmapl: {signal.Signals(signum).name}: stopping at the end of this iteration (Ctrl-C "
+                        "again to stop at once)\n".encode())  # fmt: skip
 
     @contextlib.contextmanager
     def installed(self) -> Iterator[StopSignals]:

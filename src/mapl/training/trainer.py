@@ -32,9 +32,9 @@ from tqdm import tqdm
 
 from mapl.config.run import RunConfig
 from mapl.continuation import (
+    ContinuationMismatch,
     generator_states,
     read_continuation,
-    restored,
     set_generator_states,
     write_continuation,
 )
@@ -187,7 +187,7 @@ class Trainer:
         #: SIGINT or SIGTERM asked the run to stop (``stop_signals.installed()``): ``train`` returns at the next
         #: iteration's start, as if its budget ended there
         self.stop_signals = StopSignals()
-        self._iteration_starts = self._spread = False
+        self._iteration_starts = False
         # the envs' episodes all started together (a new run, or a resume without a continuation): the next learn()
         # spreads their lengths as RSL-RL does, or every env times out at the same step
         self._spread_due = True
@@ -228,8 +228,7 @@ class Trainer:
         def act_unless_stopping(obs):
             if self._iteration_starts:
                 self._iteration_starts = False
-                # not right after learn() spread the episode lengths: a resume would spread them again
-                if self.stopping and self._learning and (self._updates or not self._spread):
+                if self.stopping and self._learning:
                     raise _StopHere
             return act(obs)
 
@@ -272,8 +271,11 @@ class Trainer:
             self.env.continue_from(self.continuation["env"])
             method.continue_from(self.continuation["method"])
             set_generator_states(self.continuation["generators"])
-            trainer = self.continuation.get("trainer", {})  # (not in the first continuations: no spread was due)
-            self._spread_due = bool(restored(True, trainer.get("spread_due", False), "trainer.spread_due"))
+            # (the first continuations lack it: a spread was due only before the first iteration)
+            due = self.continuation.get("trainer", {}).get("spread_due", self.next_iteration == 0)
+            if not isinstance(due, bool):
+                raise ContinuationMismatch(f"trainer.spread_due: the continuation holds a {type(due).__name__}")
+            self._spread_due = due
         except (MaplError, KeyError, TypeError, ValueError, RuntimeError, OverflowError, AttributeError) as exc:
             raise MaplError(f"{self.folder.continuation} does not fit this run ({exc}); delete it to resume with "
                             "every env starting a new episode") from None  # fmt: skip
@@ -333,7 +335,7 @@ class Trainer:
         self._updates = 0
         if self._t0 is None:
             self._t0 = time.time()
-        spread, self._spread, self._spread_due = self._spread_due, self._spread_due, False
+        spread, self._spread_due = self._spread_due, False
         log_path = self.folder.train_log
         self._learning = self._iteration_starts = True
         try:
