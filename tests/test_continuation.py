@@ -140,8 +140,15 @@ def test_faults_before_the_stop_are_counted_once(tmp_path, monkeypatch):
         (("method", "reward", "features", "ptr"), 10**9),
         (("trainer", "spread_due"), None),
     ],
-    ids=["negative-count", "wrong-type", "huge-generator-state", "wrong-shape", "negative-step", "index-out-of-range",
-         "not-a-bool"],  # fmt: skip
+    ids=[
+        "negative-count",
+        "wrong-type",
+        "huge-generator-state",
+        "wrong-shape",
+        "negative-step",
+        "index-out-of-range",
+        "not-a-bool",
+    ],  # fmt: skip
 )
 def test_a_crafted_continuation_is_refused_in_one_line(tmp_path, capsys, where, value):
     run = tmp_path / "run"

@@ -21,6 +21,18 @@ from .test_mapl import TINY
 CONTINUATION = ("checkpoints", "continuation.pt")
 
 
+def default_sigint() -> None:
+    """For a child process: Ctrl-C as in a terminal's foreground (a test run in the background ignores it)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
+@pytest.fixture(autouse=True)
+def sigint_as_in_a_terminal():
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, previous)
+
+
 def signal_after_iteration(monkeypatch, index: int, *signums: int) -> None:
     finish = Trainer._finish_iteration
 
@@ -107,6 +119,7 @@ def test_a_signal_stops_at_an_iteration_end_and_the_resume_is_the_run_that_never
     whole, split = tmp_path / "whole", tmp_path / "split"
     assert main(["train", "--iterations", str(iterations), "--out", str(whole), *args]) == 0
     arrange(monkeypatch)
+    handlers = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
     code = main(["train", "--iterations", str(iterations), "--out", str(split), *args])
     monkeypatch.undo()
     left = iterations - stopped_after - 1
@@ -116,8 +129,7 @@ def test_a_signal_stops_at_an_iteration_end_and_the_resume_is_the_run_that_never
     assert f"--iterations {left}" in err and "Traceback" not in err
     rows = metrics_but_the_clock(split) if (split / "metrics.csv").is_file() else []
     assert split.joinpath(*CONTINUATION).is_file() and len(rows) == stopped_after + 1
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # the handlers are put back
-    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
+    assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == handlers  # put back
     assert main(["train", "--resume", "--iterations", str(left), "--out", str(split), "--no-progress"]) == 0
     assert_same_run(whole, split)
 
@@ -138,6 +150,14 @@ def test_a_resume_without_a_continuation_stopped_in_its_start_still_spreads_the_
     monkeypatch.undo()
     assert main(["train", "--resume", "--iterations", "2", "--out", str(split), "--no-progress"]) == 0
     assert_same_run(whole, split)
+
+
+def test_a_run_started_ignoring_sigint_keeps_ignoring_it(tmp_path, monkeypatch):
+    """As ``nohup`` and a script's background jobs start it: such a run is stopped with SIGTERM."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal_after_iteration(monkeypatch, 1, signal.SIGINT)
+    assert main(["train", "--iterations", "3", "--out", str(tmp_path / "run"), *EXPERT]) == 0
+    assert len(metrics_but_the_clock(tmp_path / "run")) == 3 and signal.getsignal(signal.SIGINT) is signal.SIG_IGN
 
 
 def test_a_second_ctrl_c_stops_at_once(tmp_path, monkeypatch, capsys):
@@ -213,7 +233,8 @@ def test_ctrl_c_reaches_the_reward_sandbox_too_and_the_run_still_stops_at_the_it
     (The run is a process group of its own here, so that the signal reaches nothing else.)"""
     cmd = [sys.executable, "-c", CTRL_C_IN_A_GROUP, "train", "--iterations", "6", "--out", str(tmp_path / "run"),
            *LLM_REWARD]  # fmt: skip
-    done = subprocess.run(cmd, capture_output=True, text=True, timeout=300, start_new_session=True)
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=300, start_new_session=True,
+                          preexec_fn=default_sigint)  # fmt: skip
     assert done.returncode == 130, done.stderr
     assert "stopped after iteration" in done.stderr and "Traceback" not in done.stderr
 

@@ -18,6 +18,7 @@ from mapl.sweep.grid import load_grid, parse_grid
 from mapl.sweep.runner import completed_iterations
 
 from .test_mapl import TINY
+from .test_stopping import default_sigint
 from .tiny_runs import TINY_PPO
 
 MAPL_ARGS = TINY[len(TINY_PPO) + 4 :]  # after --method mapl --seed 3
@@ -197,7 +198,8 @@ def test_a_stopped_sweep_starts_no_new_run_and_its_runs_stop_at_an_iteration_end
     runs = tmp_path / "runs"
     cmd = [sys.executable, "-m", "mapl.cli", "sweep", str(grid), "--runs-dir", str(runs), "--jobs", "1",
            "--no-progress"]  # fmt: skip
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            preexec_fn=default_sigint)  # fmt: skip
     first, second = runs / "plane/expert/s0", runs / "plane/expert/s1"
     deadline = time.monotonic() + 120
     while completed_iterations(first) < 2 and completed_iterations(second) < 2 and time.monotonic() < deadline:

@@ -17,7 +17,7 @@ from collections.abc import Iterator
 from types import FrameType
 from typing import IO
 
-from mapl.training.stopping import SIGNALS
+from mapl.training.stopping import SIGNALS, handling
 
 _running: set[subprocess.Popen] = set()
 _lock = threading.RLock()  # re-entrant: the signal handler may run while the main thread holds it
@@ -70,13 +70,6 @@ def stops_passed_on() -> Iterator[None]:
         stop_children(signal.SIGTERM)
         raise KeyboardInterrupt
 
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
     _stopping.clear()
-    previous = {sig: signal.signal(sig, handle) for sig in SIGNALS}
-    try:
+    with handling(SIGNALS, handle):
         yield
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
