@@ -31,7 +31,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="train a policy with PPO (RSL-RL) in a run folder",
         description=(
             "Train a Go2 locomotion policy with RSL-RL PPO. The run folder gets config.yaml, TensorBoard logs, "
-            "metrics.csv, train.log and checkpoints; --resume continues a run from its last finished iteration."
+            "metrics.csv, train.log and checkpoints; --resume continues a run from its last finished iteration. "
+            "Ctrl-C or SIGTERM stops it at the end of the iteration under way (Ctrl-C again: at once), and --resume "
+            "then goes on as if it had never stopped."
         ),
         formatter_class=DefaultsHelpFormatter,
     )
