@@ -17,7 +17,8 @@ from collections.abc import Iterator
 from types import FrameType
 from typing import IO
 
-from mapl.training.stopping import SIGNALS, handling
+from mapl.signal_handlers import handling
+from mapl.training.stopping import SIGNALS
 
 _running: set[subprocess.Popen] = set()
 _lock = threading.RLock()  # re-entrant: the signal handler may run while the main thread holds it

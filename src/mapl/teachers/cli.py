@@ -8,8 +8,8 @@ import logging
 import os
 import signal
 import time
-from collections.abc import Iterator
 from pathlib import Path
+from types import FrameType
 
 import numpy as np
 
@@ -17,6 +17,7 @@ from mapl.arg_types import json_object, key_values, non_negative_int, port_numbe
 from mapl.errors import MaplError
 from mapl.objectives.prompts import STRATEGIES
 from mapl.objectives.spec import DEFAULT_OBJECTIVES, builtin_names
+from mapl.signal_handlers import handling
 from mapl.store.label_store import RUN_STORE_FILE, LabelStore
 from mapl.teachers.factory import make_teacher
 from mapl.teachers.llm import (
@@ -298,13 +299,8 @@ def _llm_server(args: argparse.Namespace) -> int:
     return 0
 
 
-@contextlib.contextmanager
-def _sigterm_as_interrupt() -> Iterator[None]:
-    def handler(signum, frame):
+def _sigterm_as_interrupt() -> contextlib.AbstractContextManager[None]:
+    def handler(signum: int, frame: FrameType | None) -> None:
         raise KeyboardInterrupt
 
-    previous = signal.signal(signal.SIGTERM, handler)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, previous)
+    return handling((signal.SIGTERM,), handler)

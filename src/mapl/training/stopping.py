@@ -12,9 +12,10 @@ from __future__ import annotations
 import contextlib
 import os
 import signal
-import threading
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from types import FrameType
+
+from mapl.signal_handlers import handling
 
 SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
@@ -50,18 +51,3 @@ class StopSignals:
         """Handle the signals inside the block (only the main thread may install handlers: elsewhere a no-op)."""
         with handling(SIGNALS, self._handle):
             yield self
-
-
-@contextlib.contextmanager
-def handling(signals: tuple[int, ...], handler: Callable[[int, FrameType | None], None]) -> Iterator[None]:
-    """``handler`` for ``signals`` inside the block, but for one the process was started ignoring (``nohup``, a
-    script's background job ignore SIGINT): that one stays ignored. Main thread only; elsewhere a no-op."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    previous = {sig: signal.signal(sig, handler) for sig in signals if signal.getsignal(sig) is not signal.SIG_IGN}
-    try:
-        yield
-    finally:
-        for sig, old in previous.items():
-            signal.signal(sig, old)
